@@ -1,0 +1,1 @@
+"""The grid world core: pure numpy, no Ray or torch imports."""

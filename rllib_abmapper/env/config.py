@@ -1,0 +1,189 @@
+"""Validated configuration of the grid world, and the scenario presets it starts from.
+
+RLlib hands environments a plain dict (`env_config`); `make_env_config` turns it into a frozen
+`EnvConfig` once, on the driver and again in every EnvRunner, so a typo or a bad value fails with
+the field named before any episode runs.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type, out of range, or impossible."""
+
+
+class RewardConfig(BaseModel):
+    """Per-agent, per-step reward terms (the paper's values by default).
+
+    A unit's reward in one step is the action cost (`move` or `stay`), plus the collision penalty of
+    a failed move, minus `off_route_lambda` times the distance from the new cell to the nearest cell
+    of the guidance path shown at the previous step, plus `oscillation` when the agent moves back to
+    the cell it held two steps ago, plus `goal` on arrival; all multiplied by `scale`.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    move: float = -0.01
+    stay: float = -0.02
+    static_collision: float = -5.0
+    dynamic_collision: float = -0.25
+    agent_collision: float = -0.25
+    goal: float = 30.0
+    oscillation: float = -0.3
+    off_route_lambda: float = Field(0.3, ge=0.0)
+    scale: float = Field(1.0, gt=0.0)
+
+
+class EnvConfig(BaseModel):
+    """Everything that defines a world and its episodes. See the README's environment section.
+
+    Map source, in order of precedence: `map_file` (reference YAML, MovingAI `.map`, ASCII `.txt`),
+    `map_ascii` (inline ASCII art), else the seeded `map_generator`.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scenario: str = "crowded_1"
+    num_agents: int = Field(35, ge=1)
+    # Map.
+    map_file: str | None = None
+    map_ascii: str | None = None
+    map_generator: Literal["warehouse", "random", "empty"] = "warehouse"
+    map_height: int = Field(25, ge=2, le=1024)
+    map_width: int = Field(31, ge=2, le=1024)
+    obstacle_density: float = Field(0.27, ge=0.0, lt=0.6)
+    map_seed: int = 0
+    # Dynamic obstacles.
+    num_dynamic_obstacles: int = Field(30, ge=0)
+    blind_obstacle_fraction: float = Field(0.6, ge=0.0, le=1.0)
+    obstacle_patience: int = Field(5, ge=0)
+    obstacle_agitation: float = Field(0.5, ge=0.0)
+    # Moves and observations.
+    connectivity: Literal[4, 8] = 8
+    obs_radius: int = Field(7, ge=1, le=15)
+    observation: Literal["default", "reference"] = "default"
+    trail_length: int = Field(3, ge=0, le=8)
+    guidance_length: int = Field(7, ge=3, le=30)
+    # Tasks and episodes.
+    start_placement: Literal["near_goal", "centre"] = "near_goal"
+    goal_range: int = Field(6, ge=1)
+    centre_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    budget_factor: float = Field(4.0, gt=0.0)
+    done_fraction: float = Field(0.99, gt=0.0, le=1.0)
+    finished_agents: Literal["block", "vanish"] = "block"
+    rewards: RewardConfig = RewardConfig()
+    # Used by the learned models, stored with the scenario it was tuned for.
+    z_neighbours: int = Field(3, ge=1)
+    # RLlib front-ends.
+    team_reward: Literal["mean", "sum"] = "mean"
+    flatten_observations: bool = False
+    seed: int | None = None
+
+    @model_validator(mode="after")
+    def _one_map_source(self) -> EnvConfig:
+        if self.map_file is not None and self.map_ascii is not None:
+            raise ValueError("give at most one of map_file and map_ascii")
+        return self
+
+
+#: The paper's four environments (SPEC section 2) plus a tiny one for tests and debugging.
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "crowded_1": {
+        "num_agents": 35,
+        "map_generator": "warehouse",
+        "map_height": 25,
+        "map_width": 31,
+        "obstacle_density": 0.27,
+        "z_neighbours": 3,
+    },
+    "crowded_2": {
+        "num_agents": 35,
+        "map_generator": "random",
+        "map_height": 20,
+        "map_width": 20,
+        "obstacle_density": 0.0075,
+        "start_placement": "centre",
+        "z_neighbours": 5,
+    },
+    "crowded_3": {
+        "num_agents": 175,
+        "map_generator": "warehouse",
+        "map_height": 60,
+        "map_width": 65,
+        "obstacle_density": 0.26,
+        "z_neighbours": 15,
+    },
+    "non_crowded": {
+        "num_agents": 70,
+        "map_generator": "warehouse",
+        "map_height": 60,
+        "map_width": 65,
+        "obstacle_density": 0.26,
+        "z_neighbours": 6,
+    },
+    "tiny": {
+        "num_agents": 4,
+        "map_generator": "warehouse",
+        "map_height": 9,
+        "map_width": 9,
+        "obstacle_density": 0.1,
+        "num_dynamic_obstacles": 2,
+        "goal_range": 3,
+        "z_neighbours": 2,
+    },
+}
+
+_FIELDS = tuple(EnvConfig.model_fields)
+
+
+def _format_errors(err: ValidationError, prefix: str, raw: Mapping[str, Any]) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(config)"
+        if e["type"] == "extra_forbidden":
+            parent = RewardConfig.model_fields if loc.startswith("rewards.") else _FIELDS
+            name = loc.rsplit(".", 1)[-1]
+            close = difflib.get_close_matches(name, list(parent), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            lines.append(
+                f"{prefix}.{loc}: unknown key{hint} Allowed keys: {', '.join(sorted(parent))}"
+            )
+        else:
+            got = e.get("input")
+            lines.append(f"{prefix}.{loc}: {e['msg']} (got {got!r})")
+    return "invalid environment config:\n  " + "\n  ".join(lines)
+
+
+def make_env_config(raw: Mapping[str, Any] | EnvConfig | None = None) -> EnvConfig:
+    """Merges `raw` over its scenario preset and validates the result.
+
+    Args:
+        raw: an `env_config` dict (RLlib's `EnvContext` is one), an `EnvConfig`, or None for the
+            default scenario. Its optional `scenario` key names the preset to start from
+            (default `crowded_1`); every other key overrides the preset.
+
+    Returns:
+        The frozen, validated config.
+
+    Raises:
+        ConfigError: naming each bad field, with the allowed keys or values.
+    """
+    if isinstance(raw, EnvConfig):
+        return raw
+    raw = dict(raw or {})
+    scenario = raw.get("scenario", "crowded_1")
+    if scenario not in SCENARIOS:
+        raise ConfigError(
+            f"env_config.scenario: unknown scenario {scenario!r}; allowed: {', '.join(SCENARIOS)}"
+        )
+    merged = {**SCENARIOS[scenario], **raw, "scenario": scenario}
+    try:
+        return EnvConfig.model_validate(merged)
+    except ValidationError as err:
+        raise ConfigError(_format_errors(err, "env_config", raw)) from None

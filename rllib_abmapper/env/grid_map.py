@@ -1,0 +1,122 @@
+"""The static part of a world: which cells are blocked, and the move graph over the free ones.
+
+Coordinates are `(row, col)` with row 0 at the top; a cell's flat index is `row * width + col`.
+Actions are indices into `action_deltas(connectivity)`: 0 is "stay", 1-4 the four straight moves
+(up, right, down, left) and, with 8-connectivity, 5-8 the diagonals (up-right, down-right,
+down-left, up-left). The 4-connected action set is therefore a prefix of the 8-connected one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy import ndimage, sparse
+
+# (drow, dcol) per action; see the module docstring for the order.
+_DELTAS_8 = np.array(
+    [[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1], [-1, 1], [1, 1], [1, -1], [-1, -1]], dtype=np.int64
+)
+CONNECTIVITIES = (4, 8)
+
+
+def action_deltas(connectivity: int) -> np.ndarray:
+    """Returns the `(A, 2)` array of `(drow, dcol)` per action for 4- or 8-connectivity."""
+    if connectivity not in CONNECTIVITIES:
+        raise ValueError(f"connectivity must be one of {CONNECTIVITIES}, got {connectivity!r}")
+    return _DELTAS_8[: 5 if connectivity == 4 else 9]
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    """A static occupancy grid.
+
+    Attributes:
+        obstacles: `(H, W)` bool array, True where a static obstacle stands.
+        name: a label for logs and renders (file name, generator and seed, ...).
+    """
+
+    obstacles: np.ndarray
+    name: str = "map"
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        grid = np.asarray(self.obstacles, dtype=bool)
+        if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
+            raise ValueError(f"map obstacles must be a non-empty 2-D array, got shape {grid.shape}")
+        grid.setflags(write=False)
+        object.__setattr__(self, "obstacles", grid)
+
+    @property
+    def height(self) -> int:
+        """Number of rows."""
+        return int(self.obstacles.shape[0])
+
+    @property
+    def width(self) -> int:
+        """Number of columns."""
+        return int(self.obstacles.shape[1])
+
+    @property
+    def num_cells(self) -> int:
+        """Height x width."""
+        return self.height * self.width
+
+    @cached_property
+    def free_cells(self) -> np.ndarray:
+        """Flat indices of the free cells, ascending."""
+        return np.flatnonzero(~self.obstacles.ravel())
+
+    @property
+    def obstacle_density(self) -> float:
+        """Share of cells that are static obstacles."""
+        return float(self.obstacles.mean())
+
+    def neighbours(self, connectivity: int) -> np.ndarray:
+        """`(H*W, A)` int64 table: the cell each action leads to, or -1 if off-map or static.
+
+        Row `c` column `a` is the flat index reached from cell `c` with action `a`; column 0
+        (stay) is `c` itself for free cells. Rows of obstacle cells are all -1.
+        """
+        key = ("neighbours", connectivity)
+        if key not in self._cache:
+            deltas = action_deltas(connectivity)
+            rows, cols = np.divmod(np.arange(self.num_cells), self.width)
+            nr = rows[:, None] + deltas[None, :, 0]
+            nc = cols[:, None] + deltas[None, :, 1]
+            inside = (nr >= 0) & (nr < self.height) & (nc >= 0) & (nc < self.width)
+            target = np.where(inside, nr * self.width + nc, 0)
+            valid = inside & ~self.obstacles.ravel()[target] & ~self.obstacles.ravel()[:, None]
+            table = np.where(valid, target, -1)
+            table.setflags(write=False)
+            self._cache[key] = table
+        return self._cache[key]
+
+    def move_graph(self, connectivity: int) -> sparse.csr_matrix:
+        """Sparse `(H*W, H*W)` adjacency of one-step moves between free cells (unit weights)."""
+        key = ("graph", connectivity)
+        if key not in self._cache:
+            table = self.neighbours(connectivity)[:, 1:]
+            src, slot = np.nonzero(table >= 0)
+            dst = table[src, slot]
+            data = np.ones(src.size, dtype=np.float64)
+            self._cache[key] = sparse.csr_matrix(
+                (data, (src, dst)), shape=(self.num_cells, self.num_cells)
+            )
+        return self._cache[key]
+
+    def components(self, connectivity: int) -> np.ndarray:
+        """`(H*W,)` int64 label of each free cell's connected component; -1 on obstacles."""
+        key = ("components", connectivity)
+        if key not in self._cache:
+            structure = np.ones((3, 3), bool) if connectivity == 8 else None
+            labels, _ = ndimage.label(~self.obstacles, structure=structure)
+            flat = labels.ravel().astype(np.int64) - 1
+            flat.setflags(write=False)
+            self._cache[key] = flat
+        return self._cache[key]
+
+    def to_ascii(self) -> str:
+        """The map as ASCII art: `#` static obstacle, `.` free."""
+        return "\n".join("".join("#" if v else "." for v in row) for row in self.obstacles)

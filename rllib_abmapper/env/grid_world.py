@@ -1,0 +1,401 @@
+"""The multi-agent grid world: agents, goals, dynamic obstacles, the step rules and the metrics.
+
+Pure numpy: no Ray, no torch. The RLlib front-ends in `rllib_abmapper.multi_agent_envs` wrap it.
+
+Step rules (SPEC section 2). Dynamic obstacles move first, then all agents at once. An agent's move
+fails, and the agent stays where it is, when the target cell
+  * is off the map or a static obstacle (static collision),
+  * was held by a dynamic obstacle at the previous step or is entered by one now, or the move
+    crosses an obstacle's diagonal move (dynamic collision),
+  * was held by an agent at the previous step, is targeted by another agent, or the move crosses
+    another agent's diagonal move (agent collision; both agents of a conflict fail).
+Because no unit may enter a cell held at the previous step, swaps are impossible and failures do
+not cascade. An agent on its goal is finished: it stays there as an obstacle (or vanishes with
+`finished_agents="vanish"`), its actions are ignored and its rewards are 0. An agent that has used
+its step budget (`budget_factor` x its initial shortest-path length) without arriving is finished
+too (timed out). The episode runs until every agent is finished or more than `done_fraction` of
+them reached their goals; it never ends on a collision.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
+from rllib_abmapper.env.distance_fields import DistanceOracle
+from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
+from rllib_abmapper.env.grid_map import GridMap, action_deltas
+from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
+from rllib_abmapper.env.map_generator import generate_map
+from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys
+from rllib_abmapper.env.observations import ObservationBuilder
+from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
+
+# Agent status codes (also used by the renderer).
+ACTIVE, REACHED, TIMED_OUT = 0, 1, 2
+
+
+class StepResult(NamedTuple):
+    """What one `GridWorld.step` returns.
+
+    Attributes:
+        grid: `(N, C, V, V)` float32 observation windows.
+        vector: `(N, D)` float32 observation vectors.
+        rewards: `(N,)` float32 rewards of this step (0 for agents finished before it).
+        reached: `(N,)` bool, agents that reached their goal in this step.
+        timed_out: `(N,)` bool, agents whose budget ran out in this step.
+        terminated: the episode ended because more than `done_fraction` of the agents arrived.
+        truncated: the episode ended because every other agent's budget ran out.
+    """
+
+    grid: np.ndarray
+    vector: np.ndarray
+    rewards: np.ndarray
+    reached: np.ndarray
+    timed_out: np.ndarray
+    terminated: bool
+    truncated: bool
+
+
+def build_map(config: EnvConfig) -> tuple[GridMap, np.ndarray | None, np.ndarray | None]:
+    """The static map of a config and the fixed `(N, 2)` starts/goals it may carry."""
+    if config.map_file is not None:
+        spec = load_map(config.map_file)
+    elif config.map_ascii is not None:
+        spec = parse_ascii(config.map_ascii, source="env_config.map_ascii")
+    else:
+        try:
+            grid = generate_map(
+                config.map_generator,
+                config.map_height,
+                config.map_width,
+                config.obstacle_density,
+                config.map_seed,
+            )
+        except ValueError as err:
+            raise ConfigError(f"env_config: {err}") from None
+        return grid, None, None
+    return spec.grid_map, spec.starts, spec.goals
+
+
+class GridWorld:
+    """A dynamic, crowded multi-agent path-finding world, stepped for all agents at once.
+
+    Args:
+        config: an `env_config` dict (merged over its `scenario` preset) or an `EnvConfig`.
+
+    Example:
+        >>> world = GridWorld({"scenario": "tiny", "seed": 0})
+        >>> grid, vector = world.reset()
+        >>> grid.shape, vector.shape
+        ((4, 5, 15, 15), (4, 5))
+        >>> out = world.step(np.zeros(world.num_agents, dtype=np.int64))
+        >>> out.rewards.shape
+        (4,)
+    """
+
+    def __init__(self, config: Mapping[str, Any] | EnvConfig | None = None):
+        self.config = cfg = make_env_config(config)
+        try:
+            self.grid_map, fixed_starts, fixed_goals = build_map(cfg)
+        except MapFormatError as err:
+            raise ConfigError(f"env_config.map_file: {err}") from None
+        gm = self.grid_map
+        self.num_agents = n = cfg.num_agents
+        self.deltas = action_deltas(cfg.connectivity)
+        self.num_actions = len(self.deltas)
+        self._neighbours = gm.neighbours(cfg.connectivity)
+        self._components = gm.components(cfg.connectivity)
+        free = gm.free_cells.size
+        if n + cfg.num_dynamic_obstacles > free:
+            raise ConfigError(
+                f"env_config.num_agents: {n} agents and {cfg.num_dynamic_obstacles} dynamic "
+                f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "
+                f"{free} free cells; allowed: num_agents <= {free - cfg.num_dynamic_obstacles}"
+            )
+        self._fixed: tuple[np.ndarray, np.ndarray] | None = None
+        if fixed_starts is not None and fixed_goals is not None:
+            if len(fixed_starts) != n:
+                raise ConfigError(
+                    f"env_config.num_agents: the map file defines {len(fixed_starts)} agents, "
+                    f"num_agents is {n}; set num_agents to {len(fixed_starts)}"
+                )
+            self._fixed = (self._flat(fixed_starts), self._flat(fixed_goals))
+            check_fixed_tasks(gm, self._components, *self._fixed, n)
+        self.oracle = DistanceOracle(gm, cfg.connectivity)
+        self.obstacles = DynamicObstacles(
+            gm,
+            self.oracle,
+            cfg.num_dynamic_obstacles,
+            cfg.blind_obstacle_fraction,
+            cfg.obstacle_patience,
+            cfg.obstacle_agitation,
+            cfg.trail_length,
+        )
+        self.observer = ObservationBuilder(gm, cfg.obs_radius, cfg.observation, cfg.trail_length)
+        self.rng = np.random.default_rng(cfg.seed)
+        self._idx = np.arange(n)
+        # Fail now, not in the first reset on a remote worker, if tasks cannot be drawn.
+        if self._fixed is None:
+            self._sample_tasks(np.random.default_rng(0))
+
+    # ----------------------------------------------------------------------------------------
+    # Episode life cycle
+
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Starts an episode; returns the `(grid, vector)` observations.
+
+        Args:
+            seed: re-seeds the world's generator (same seed, same episode).
+            options: scripted episodes: `starts`, `goals` (`(N, 2)` rows/cols),
+                `obstacle_positions`, `obstacle_goals` (`(M, 2)`).
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        options = dict(options or {})
+        unknown = set(options) - {"starts", "goals", "obstacle_positions", "obstacle_goals"}
+        if unknown:
+            raise ConfigError(
+                f"reset options: unknown keys {sorted(unknown)}; allowed: starts, goals, "
+                "obstacle_positions, obstacle_goals"
+            )
+        gm, n = self.grid_map, self.num_agents
+        if "starts" in options or "goals" in options:
+            starts = self._flat(options["starts"])
+            goals = self._flat(options["goals"])
+            check_fixed_tasks(gm, self._components, starts, goals, n)
+        elif self._fixed is not None:
+            starts, goals = (a.copy() for a in self._fixed)
+        else:
+            starts, goals = self._sample_tasks(self.rng)
+        self.goals = goals
+        # Rows of the oracle's tables, one per agent (obstacle goals may share them).
+        self.slots = self.oracle.slots(goals)
+        self.initial_distance = self.oracle.dist[self.slots, starts].astype(np.int64)
+        self.budget = np.maximum(
+            1, np.ceil(self.config.budget_factor * self.initial_distance)
+        ).astype(np.int64)
+        self.max_steps = int(self.budget.max())
+
+        forbidden_start = np.zeros(gm.num_cells, dtype=bool)
+        forbidden_start[starts] = True
+        forbidden_goal = np.zeros(gm.num_cells, dtype=bool)
+        forbidden_goal[goals] = True
+        obs_pos = options.get("obstacle_positions")
+        obs_goal = options.get("obstacle_goals")
+        self.obstacles.reset(
+            self.rng,
+            forbidden_start,
+            forbidden_goal,
+            None if obs_pos is None else self._flat(obs_pos),
+            None if obs_goal is None else self._flat(obs_goal),
+        )
+        self.t = 0
+        self.hist = np.repeat(starts[None], self.config.trail_length + 1, axis=0)
+        self.status = np.zeros(n, dtype=np.int8)
+        self.arrival = np.full(n, -1, dtype=np.int64)
+        self.collisions = np.zeros((3, n), dtype=np.int64)  # static, dynamic, agent
+        self.episode_over = False
+        self._update_path()
+        return self._observe()
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advances one step with one action per agent.
+
+        Args:
+            actions: `(N,)` integer actions in `[0, num_actions)`; ignored for finished agents.
+        """
+        if self.episode_over:
+            raise RuntimeError("the episode is over; call reset() first")
+        actions = self._check_actions(actions)
+        gm, cfg, rw = self.grid_map, self.config, self.config.rewards
+        pos = self.hist[0]
+        active = self.status == ACTIVE
+        blocking = active | (self.status != ACTIVE) & (cfg.finished_agents == "block")
+
+        agent_held = np.zeros(gm.num_cells, dtype=bool)
+        agent_held[pos[blocking]] = True
+        obstacle_before = self.obstacles.step(self.rng, agent_held)
+        obstacle_held = np.zeros(gm.num_cells, dtype=bool)
+        obstacle_held[obstacle_before] = True
+        obstacle_held[self.obstacles.pos] = True
+
+        act = np.where(active, actions, 0)
+        moving = act != 0
+        target = self._neighbours[pos, act]
+        static_hit = moving & (target < 0)
+        target = np.where(static_hit, pos, target)
+        dynamic_hit = moving & ~static_hit & obstacle_held[target]
+        agent_hit = moving & ~static_hit & ~dynamic_hit & agent_held[target]
+        ok = moving & ~static_hit & ~dynamic_hit & ~agent_hit
+        vertex = ok & contested(np.where(ok, target, gm.num_cells + self._idx), gm.num_cells + self.num_agents)
+        agent_hit |= vertex
+        ok &= ~vertex
+        keys = np.where(ok, crossing_keys(pos, target, gm.width), -1)
+        cross_obstacle = ok & crossed(keys, self.obstacles.last_keys, gm.num_cells)
+        cross_agent = ok & crossed(keys, keys, gm.num_cells)
+        dynamic_hit |= cross_obstacle
+        agent_hit |= cross_agent & ~cross_obstacle
+        ok &= ~(cross_obstacle | cross_agent)
+        new_pos = np.where(ok, target, pos)
+
+        # Rewards (paper's terms; module docstring of config.RewardConfig).
+        reward = np.where(moving, rw.move, rw.stay)
+        reward += static_hit * rw.static_collision
+        reward += dynamic_hit * rw.dynamic_collision + agent_hit * rw.agent_collision
+        reward -= rw.off_route_lambda * self._off_route(new_pos)
+        if cfg.trail_length:
+            reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
+        reached = active & (new_pos == self.goals)
+        reward += reached * rw.goal
+        reward = np.where(active, reward * rw.scale, 0.0).astype(np.float32)
+
+        self.collisions[0] += static_hit
+        self.collisions[1] += dynamic_hit
+        self.collisions[2] += agent_hit
+        self.t += 1
+        timed_out = active & ~reached & (self.t >= self.budget)
+        self.status[reached] = REACHED
+        self.status[timed_out] = TIMED_OUT
+        self.arrival[reached] = self.t
+        self.hist[1:] = self.hist[:-1]
+        self.hist[0] = new_pos
+
+        num_reached = int((self.status == REACHED).sum())
+        terminated = num_reached > cfg.done_fraction * self.num_agents
+        truncated = not terminated and not (self.status == ACTIVE).any()
+        self.episode_over = terminated or truncated
+        self._update_path()
+        grid, vector = self._observe()
+        return StepResult(grid, vector, reward, reached, timed_out, terminated, truncated)
+
+    # ----------------------------------------------------------------------------------------
+    # Views of the state
+
+    @property
+    def positions(self) -> np.ndarray:
+        """`(N, 2)` (row, col) of every agent now."""
+        return np.stack(np.divmod(self.hist[0], self.grid_map.width), axis=1)
+
+    @property
+    def goal_positions(self) -> np.ndarray:
+        """`(N, 2)` (row, col) of every agent's goal."""
+        return np.stack(np.divmod(self.goals, self.grid_map.width), axis=1)
+
+    @property
+    def obstacle_positions(self) -> np.ndarray:
+        """`(M, 2)` (row, col) of every dynamic obstacle now."""
+        return np.stack(np.divmod(self.obstacles.pos, self.grid_map.width), axis=1)
+
+    @property
+    def active(self) -> np.ndarray:
+        """`(N,)` bool, agents still acting."""
+        return self.status == ACTIVE
+
+    def metrics(self) -> dict[str, float]:
+        """Episode metrics so far (final once `episode_over`).
+
+        `success_rate`: share of agents on their goal. `collision_rate`: share of agents with at
+        least one failed move. `extra_time`: mean over arrived agents of
+        `(arrival step - L*) / L*`, L* the initial shortest-path length (NaN if none arrived).
+        `makespan`: step of the last arrival (the episode length if some agent never arrived).
+        `sum_of_costs`: sum over agents of the arrival step, or the episode length if never.
+        """
+        reached = self.status == REACHED
+        lstar = self.initial_distance
+        extra = (self.arrival[reached] - lstar[reached]) / lstar[reached]
+        cost = np.where(reached, self.arrival, self.t)
+        return {
+            "success_rate": float(reached.mean()),
+            "collision_rate": float((self.collisions.sum(0) > 0).mean()),
+            "extra_time": float(extra.mean()) if reached.any() else float("nan"),
+            "makespan": float(cost.max()),
+            "sum_of_costs": float(cost.sum()),
+            "episode_length": float(self.t),
+            "static_collisions": float(self.collisions[0].sum()),
+            "dynamic_collisions": float(self.collisions[1].sum()),
+            "agent_collisions": float(self.collisions[2].sum()),
+        }
+
+    # ----------------------------------------------------------------------------------------
+    # Internals
+
+    def _flat(self, cells: Any) -> np.ndarray:
+        """`(K, 2)` rows/cols -> `(K,)` flat indices (bounds are checked by the caller)."""
+        arr = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        inside = (arr >= 0).all(1) & (arr[:, 0] < self.grid_map.height)
+        inside &= arr[:, 1] < self.grid_map.width
+        if not inside.all():
+            raise ConfigError(
+                f"cell {arr[~inside][0].tolist()} is outside the "
+                f"{self.grid_map.height}x{self.grid_map.width} map"
+            )
+        return arr[:, 0] * self.grid_map.width + arr[:, 1]
+
+    def _sample_tasks(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        if cfg.start_placement == "centre":
+            return sample_centre(
+                rng, self.grid_map, self._components, self.num_agents, cfg.centre_fraction
+            )
+        return sample_near_goal(
+            rng, self.grid_map, self._components, self.num_agents, cfg.goal_range
+        )
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        arr = np.asarray(actions)
+        if arr.shape != (self.num_agents,):
+            raise ValueError(
+                f"actions: expected shape ({self.num_agents},), one per agent, got {arr.shape}"
+            )
+        if not np.issubdtype(arr.dtype, np.integer):
+            if not np.issubdtype(arr.dtype, np.floating) or (arr != np.round(arr)).any():
+                raise ValueError(f"actions: expected integers, got dtype {arr.dtype}")
+            arr = arr.astype(np.int64)
+        if arr.size and (arr.min() < 0 or arr.max() >= self.num_actions):
+            bad = arr[(arr < 0) | (arr >= self.num_actions)][0]
+            raise ValueError(
+                f"actions: {bad} is out of range; allowed 0..{self.num_actions - 1} "
+                f"({self.config.connectivity}-connected moves + stay)"
+            )
+        return arr
+
+    def _update_path(self) -> None:
+        """Guidance paths from the current cells: `(N, K + 1)` flat cells, column 0 = now."""
+        k = self.config.guidance_length
+        path = np.empty((self.num_agents, k + 1), dtype=np.int64)
+        path[:, 0] = self.hist[0]
+        for step in range(k):
+            path[:, step + 1] = self.oracle.next[self.slots, path[:, step]]
+        self._path = path
+
+    def _off_route(self, new_pos: np.ndarray) -> np.ndarray:
+        """`(N,)` Euclidean distance from each new cell to the path shown at the last step."""
+        w = self.grid_map.width
+        pr, pc = np.divmod(self._path, w)
+        nr, nc = np.divmod(new_pos, w)
+        d2 = (pr - nr[:, None]) ** 2 + (pc - nc[:, None]) ** 2
+        return np.sqrt(d2.min(axis=1))
+
+    def _observe(self) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        active = self.status == ACTIVE
+        frozen_blocking = ~active if cfg.finished_agents == "block" else np.zeros_like(active)
+        remaining = self.oracle.dist[self.slots, self.hist[0]]
+        progress = remaining / np.maximum(self.initial_distance, 1)
+        time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
+        return self.observer.build(
+            self.hist,
+            active,
+            frozen_blocking,
+            self.obstacles.pos,
+            self.obstacles.trail,
+            self._path,
+            progress,
+            time_left,
+        )

@@ -1,0 +1,44 @@
+"""Conflict tests shared by agents and dynamic obstacles: vertex conflicts and diagonal crossings.
+
+Swaps need no test of their own: a unit may never enter a cell that was occupied at the previous
+step, so two units can never trade cells.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def crossing_keys(src: np.ndarray, dst: np.ndarray, width: int) -> np.ndarray:
+    """Keys that identify a diagonal move by the 2x2 block it cuts and the diagonal it takes.
+
+    Two diagonal moves cross (pass through each other at the block's centre) exactly when their
+    keys differ only in the last bit: same block, opposite diagonals.
+
+    Args:
+        src: `(K,)` flat cells the units leave.
+        dst: `(K,)` flat cells they enter.
+        width: map width, to split flat indices into rows and columns.
+
+    Returns:
+        `(K,)` int64, `block * 2 + (main diagonal)` for diagonal moves and -1 for the others.
+    """
+    src_r, src_c = np.divmod(src, width)
+    dst_r, dst_c = np.divmod(dst, width)
+    dr, dc = dst_r - src_r, dst_c - src_c
+    diagonal = (dr != 0) & (dc != 0)
+    block = np.minimum(src_r, dst_r) * width + np.minimum(src_c, dst_c)
+    return np.where(diagonal, block * 2 + (dr == dc), -1)
+
+
+def crossed(keys: np.ndarray, other_keys: np.ndarray, num_cells: int) -> np.ndarray:
+    """`(K,)` bool: which of `keys` are crossed by a move in `other_keys` (-1 entries ignored)."""
+    hits = np.zeros(2 * num_cells, dtype=bool)
+    hits[other_keys[other_keys >= 0]] = True
+    return (keys >= 0) & hits[np.where(keys >= 0, keys ^ 1, 0)]
+
+
+def contested(targets: np.ndarray, num_cells: int) -> np.ndarray:
+    """`(K,)` bool: which targets are shared with at least one other entry of `targets`."""
+    counts = np.bincount(targets, minlength=num_cells)
+    return counts[targets] > 1
