@@ -47,8 +47,8 @@ class DistanceOracle:
         self._nbr_padded = np.where(self._neighbours >= 0, self._neighbours, grid_map.num_cells)
         rows, cols = np.divmod(np.arange(grid_map.num_cells), grid_map.width)
         deltas = action_deltas(connectivity)
-        self._nbr_rows = rows[:, None] + deltas[None, :, 0]
-        self._nbr_cols = cols[:, None] + deltas[None, :, 1]
+        self._rows, self._cols = rows, cols
+        self._deltas = deltas.astype(np.float64)
         n = grid_map.num_cells
         capacity = min(grid_map.free_cells.size, max(64, max_cache_bytes // (8 * n)))
         # np.empty reserves address space only; rows are touched as goals are first used.
@@ -73,13 +73,26 @@ class DistanceOracle:
             `(K,)` int64 row indices.
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
-        missing = np.unique(goals[self._slot_of[goals] < 0])
+        slots = self._slot_of[goals]
+        if (slots >= 0).all():
+            return slots
+        missing = np.unique(goals[slots < 0])
         if missing.size:
             if self._used + missing.size > len(self._goal_of):
                 self._evict(np.concatenate([goals, np.asarray(keep if keep is not None else [])]))
             for start in range(0, missing.size, _CHUNK):
                 self._compute(missing[start : start + _CHUNK])
         return self._slot_of[goals]
+
+    def fits_all_goals(self) -> bool:
+        """Whether the cache can hold the tables of every free cell at once."""
+        return len(self._goal_of) >= self.grid_map.free_cells.size
+
+    def warm(self) -> None:
+        """Computes the tables of every free cell (about 0.1 s for a 60 x 65 map)."""
+        if not self.fits_all_goals():
+            raise MemoryError("the cache cannot hold every free cell of this map")
+        self.slots(self.grid_map.free_cells)
 
     def distance(self, goal: int) -> np.ndarray:
         """The `(H*W,)` distance row of one goal."""
@@ -103,7 +116,8 @@ class DistanceOracle:
 
     def _compute(self, goals: np.ndarray) -> None:
         raw = csgraph.shortest_path(self._graph, method="D", unweighted=True, indices=goals)
-        dist = np.where(np.isfinite(raw), raw, UNREACHABLE).astype(np.int32)
+        raw[np.isinf(raw)] = UNREACHABLE
+        dist = raw.astype(np.int32)
         rows = np.arange(self._used, self._used + goals.size)
         self.dist[rows] = dist
         self.next[rows] = self._next_cells(dist, goals)
@@ -113,19 +127,57 @@ class DistanceOracle:
     def _next_cells(self, dist: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """`(K, H*W)` next cell per goal row: the neighbour with the smallest (distance, euclid)."""
         k, n = dist.shape
-        padded = np.concatenate([dist, np.full((k, 1), UNREACHABLE, np.int32)], axis=1)
-        nbr_dist = padded[:, self._nbr_padded].astype(np.int64)  # (K, H*W, A)
-        goal_r, goal_c = np.divmod(goals, self.grid_map.width)
-        euclid = (self._nbr_rows[None] - goal_r[:, None, None]) ** 2 + (
-            self._nbr_cols[None] - goal_c[:, None, None]
-        ) ** 2
-        scale = self.grid_map.height**2 + self.grid_map.width**2 + 1
-        best = np.argmin(nbr_dist * scale + euclid, axis=2)  # (K, H*W)
-        nxt = np.take_along_axis(
-            np.broadcast_to(self._neighbours, (k, n, self._neighbours.shape[1])),
-            best[..., None],
-            axis=2,
-        )[..., 0]
-        here = np.arange(n)
+        h, w = self.grid_map.height, self.grid_map.width
+        scale = 4 * (h + w) + 4  # exceeds the spread of the straight-line term below
+        dtype = np.int32 if (n + 2) * scale < 2**31 else np.int64
+        # Distances capped at n + 1 (longer than any path) so that keys fit the integer type.
+        padded = np.full((k, n + 1), n + 1, dtype=dtype)
+        np.minimum(dist, n + 1, out=padded[:, :n], casting="unsafe")
+        padded *= scale
+        goal_r, goal_c = np.divmod(goals, w)
+        off_r = (self._rows[None] - goal_r[:, None]).astype(dtype)  # (K, H*W)
+        off_c = (self._cols[None] - goal_c[:, None]).astype(dtype)
+        best_key = np.full((k, n), np.iinfo(dtype).max, dtype=dtype)
+        best_action = np.zeros((k, n), dtype=np.int64)
+        # One pass per action over (K, H*W) arrays (numpy's argmin over a short last axis is
+        # an order of magnitude slower). The key orders by distance, then by the squared
+        # straight-line distance to the goal, of which only the action-dependent part
+        # |c - g + d|^2 - |c - g|^2 = 2 d . (c - g) + |d|^2 is needed.
+        for a, (dr, dc) in enumerate(self._deltas.tolist()):
+            key = padded[:, self._nbr_padded[:, a]]
+            if dr:
+                key += (2 * int(dr)) * off_r
+            if dc:
+                key += (2 * int(dc)) * off_c
+            key += int(dr * dr + dc * dc)
+            better = key < best_key
+            np.copyto(best_key, key, where=better)
+            best_action[better] = a
+        nxt = self._neighbours[np.arange(n)[None, :], best_action]
         # Obstacle cells and cells cut off from the goal stay where they are.
-        return np.where((nxt >= 0) & (dist < UNREACHABLE), nxt, here).astype(np.int32)
+        return np.where((nxt >= 0) & (dist < UNREACHABLE), nxt, np.arange(n)).astype(np.int32)
+
+
+_SHARED: dict[tuple, DistanceOracle] = {}
+_SHARED_MAX = 8
+# Maps whose full tables take at most this much are computed in one go when first shared.
+_WARM_BYTES = 256 << 20
+
+
+def shared_oracle(grid_map: GridMap, connectivity: int) -> DistanceOracle:
+    """One oracle per distinct map and connectivity in this process, warmed when it fits.
+
+    Worlds of the same scenario (several envs per EnvRunner, evaluation envs) share the tables
+    instead of each computing and storing its own.
+    """
+    key = (grid_map.obstacles.shape, grid_map.obstacles.tobytes(), connectivity)
+    oracle = _SHARED.get(key)
+    if oracle is None:
+        if len(_SHARED) >= _SHARED_MAX:
+            _SHARED.pop(next(iter(_SHARED)))
+        oracle = _SHARED[key] = DistanceOracle(grid_map, connectivity)
+        if oracle.fits_all_goals() and 8 * grid_map.free_cells.size * grid_map.num_cells <= (
+            _WARM_BYTES
+        ):
+            oracle.warm()
+    return oracle

@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
-from rllib_abmapper.env.distance_fields import DistanceOracle
+from rllib_abmapper.env.distance_fields import shared_oracle
 from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
 from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
@@ -125,7 +125,7 @@ class GridWorld:
                 )
             self._fixed = (self._flat(fixed_starts), self._flat(fixed_goals))
             check_fixed_tasks(gm, self._components, *self._fixed, n)
-        self.oracle = DistanceOracle(gm, cfg.connectivity)
+        self.oracle = shared_oracle(gm, cfg.connectivity)
         self.obstacles = DynamicObstacles(
             gm,
             self.oracle,

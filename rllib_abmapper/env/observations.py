@@ -57,19 +57,31 @@ class ObservationBuilder:
         self.size = 2 * radius + 1
         self.num_channels = 5 if encoding == "default" else 3
         self.vector_size = 5 if encoding == "default" else 3
+        #: Bounds of each vector entry, for observation spaces.
+        if encoding == "default":
+            self.vector_low = np.array([-1, -1, -1, 0, 0], dtype=np.float32)
+            self.vector_high = np.array([1, 1, 1, 2, 1], dtype=np.float32)
+        else:
+            self.vector_low = np.array([-1, -1, -np.pi], dtype=np.float32)
+            self.vector_high = np.array([1, 1, np.pi], dtype=np.float32)
         h, w, r = grid_map.height, grid_map.width, radius
-        self._padded_width = w + 2 * r
+        c = self.num_channels
+        ref = encoding == "reference"
+        self._agent_ch, self._obstacle_ch = 1, 1 if ref else 2
+        self._path_ch, self._sub_ch = (2, 2) if ref else (3, 4)
+        self._path_value = 0.5 if ref else 1.0
         # (H+2r, W+2r, C) global layers; channel 0 starts as static + off-map.
-        self._base = np.zeros((h + 2 * r, w + 2 * r, self.num_channels), dtype=np.float32)
+        self._base = np.zeros((h + 2 * r, w + 2 * r, c), dtype=np.float32)
         self._base[..., 0] = 1.0
         self._base[r : r + h, r : r + w, 0] = grid_map.obstacles
         self._layers = self._base.copy()
-        self._flat = self._layers.reshape(-1, self.num_channels)
-        # (H, W, C, V, V) view: window of cell (row, col) = windows[row, col].
+        self._flat = self._layers.reshape(-1)
+        # (H, W, C, V, V) view: the window of cell (row, col) is windows[row, col].
         self._windows = sliding_window_view(self._layers, (self.size, self.size), axis=(0, 1))
         rows, cols = np.divmod(np.arange(grid_map.num_cells), w)
-        self._padded = (rows + r) * self._padded_width + (cols + r)
         self._rows, self._cols = rows, cols
+        # Flat index of channel 0 of each map cell in the padded layers.
+        self._cell0 = ((rows + r) * (w + 2 * r) + (cols + r)) * c
         # Trail value per lag: index 0 = now.
         self._lag_values = (
             1.0 - np.arange(trail_length + 1, dtype=np.float32) / (trail_length + 1)
@@ -103,72 +115,75 @@ class ObservationBuilder:
             `(grid, vector)`: `(N, C, V, V)` and `(N, D)` float32.
         """
         n = agent_hist.shape[1]
-        r, pw = self.radius, self._padded_width
-        pad = self._padded
-        layers = self._flat
-        np.copyto(self._layers, self._base)
+        r, lag_values, cell0 = self.radius, self._lag_values, self._cell0
+        ref = self.encoding == "reference"
         here = agent_hist[0]
         act_hist = agent_hist[:, active]
-        ref = self.encoding == "reference"
-        agent_ch = 1
-
-        # Finished agents: obstacles to everyone (default) / "agents" (reference, with all agents).
-        layers[pad[here[frozen_blocking]], 0] = 1.0
+        np.copyto(self._layers, self._base)
+        # Channel 0: what never moves again (and, in the reference layout, every agent).
+        self._flat[cell0[here[frozen_blocking]]] = 1.0
         if ref:
-            layers[pad[act_hist[0]], 0] = 1.0
-        # Fading trails; later (more recent) writes overwrite older ones, so each cell keeps
-        # the value of its most recent visit.
-        obstacle_ch = 1 if ref else 2
-        for lag in range(self.trail_length, 0, -1):
-            layers[pad[act_hist[lag]], agent_ch] = self._lag_values[lag]
-            layers[pad[obstacle_trail[lag - 1]], obstacle_ch] = self._lag_values[lag]
-        layers[pad[act_hist[0]], agent_ch] = 1.0
-        layers[pad[obstacle_pos], obstacle_ch] = 1.0
+            self._flat[cell0[act_hist[0]]] = 1.0
+        # Fading trails: each cell keeps the value of its most recent visit (a max, since values
+        # fall with age), agents and obstacles in one scatter.
+        lags = self.trail_length + 1
+        obstacle_hist = np.concatenate([obstacle_pos[None], obstacle_trail], axis=0)
+        targets = np.concatenate(
+            [
+                (cell0[act_hist] + self._agent_ch).ravel(),
+                (cell0[obstacle_hist] + self._obstacle_ch).ravel(),
+            ]
+        )
+        values = np.concatenate(
+            [
+                np.repeat(lag_values, act_hist.shape[1]),
+                np.repeat(lag_values, obstacle_hist.shape[1]),
+            ]
+        )
+        np.maximum.at(self._flat, targets, values)
 
         rows, cols = self._rows[here], self._cols[here]
         grid = self._windows[rows, cols]  # (N, C, V, V), a copy
         idx = np.arange(n)
-        self._remove_own_trail(grid, agent_hist, active, obstacle_pos, obstacle_trail, idx)
+        self._remove_own_trail(grid, agent_hist, active, obstacle_hist, idx, lags)
         if ref:
             grid[idx, 0, r, r] = 0.0
 
-        # Guidance path and sub-goal, as offsets from the agent's cell.
-        prow = self._rows[path] - rows[:, None] + r
+        # Guidance path and sub-goal, as window offsets from the agent's cell.
+        prow = self._rows[path] - rows[:, None] + r  # (N, K + 1)
         pcol = self._cols[path] - cols[:, None] + r
-        inside = (prow >= 0) & (prow < self.size) & (pcol >= 0) & (pcol < self.size)
-        path_ch = 2 if ref else 3
-        ii = np.broadcast_to(idx[:, None], path.shape)
-        grid[ii[inside], path_ch, prow[inside], pcol[inside]] = 0.5 if ref else 1.0
-        sub = path[:, min(SUBGOAL_AHEAD, path.shape[1] - 1)]
-        drow = (self._rows[sub] - rows).astype(np.float32)
-        dcol = (self._cols[sub] - cols).astype(np.float32)
-        sub_ch = 2 if ref else 4
-        grid[idx, sub_ch, (drow + r).astype(np.int64), (dcol + r).astype(np.int64)] = 1.0
-
-        if ref:
-            vector = np.stack([dcol / 20.0, drow / 20.0, np.arctan2(drow, dcol)], axis=1)
+        ahead = min(SUBGOAL_AHEAD, path.shape[1] - 1)
+        if path.shape[1] - 1 > r:  # a path longer than the radius can leave the window
+            inside = (prow >= 0) & (prow < self.size) & (pcol >= 0) & (pcol < self.size)
+            who = np.broadcast_to(idx[:, None], path.shape)[inside]
+            grid[who, self._path_ch, prow[inside], pcol[inside]] = self._path_value
         else:
-            vector = np.stack(
-                [
-                    drow / SUBGOAL_AHEAD,
-                    dcol / SUBGOAL_AHEAD,
-                    np.arctan2(drow, dcol) / np.pi,
-                    np.minimum(progress, 2.0),
-                    time_left,
-                ],
-                axis=1,
-            )
-        del pw
-        return grid, vector.astype(np.float32)
+            grid[idx[:, None], self._path_ch, prow, pcol] = self._path_value
+        grid[idx, self._sub_ch, prow[:, ahead], pcol[:, ahead]] = 1.0
+        drow = (prow[:, ahead] - r).astype(np.float32)
+        dcol = (pcol[:, ahead] - r).astype(np.float32)
+
+        vector = np.empty((n, self.vector_size), dtype=np.float32)
+        if ref:
+            vector[:, 0] = dcol / 20.0
+            vector[:, 1] = drow / 20.0
+            vector[:, 2] = np.arctan2(drow, dcol)
+        else:
+            vector[:, 0] = drow / SUBGOAL_AHEAD
+            vector[:, 1] = dcol / SUBGOAL_AHEAD
+            vector[:, 2] = np.arctan2(drow, dcol) / np.pi
+            vector[:, 3] = np.minimum(progress, 2.0)
+            vector[:, 4] = time_left
+        return grid, vector
 
     def _remove_own_trail(
         self,
         grid: np.ndarray,
         agent_hist: np.ndarray,
         active: np.ndarray,
-        obstacle_pos: np.ndarray,
-        obstacle_trail: np.ndarray,
+        obstacle_hist: np.ndarray,
         idx: np.ndarray,
+        lags: int,
     ) -> None:
         """Rewrites the agent channel on each agent's own current and past cells.
 
@@ -177,26 +192,33 @@ class ObservationBuilder:
         any) was there and how recently: the cell's value is the most recent such visit. In the
         reference encoding dynamic obstacles share the channel and are added back.
         """
-        lags = self.trail_length + 1
         owners = self._owners
-        owners.fill(-1)
-        act_idx = idx[active]
-        owners[np.arange(lags)[:, None], agent_hist[:, active]] = act_idx[None, :]
-        seen = owners[:, agent_hist]  # (lags l, lags k, N): who stood at my lag-k cell at lag l
-        others = (seen >= 0) & (seen != idx[None, None, :])
-        value = np.max(np.where(others, self._lag_values[:, None, None], 0.0), axis=0)  # (k, N)
-        r = self.radius
-        here = agent_hist[0]
-        drow = self._rows[agent_hist] - self._rows[here][None, :] + r  # (k, N)
-        dcol = self._cols[agent_hist] - self._cols[here][None, :] + r
-        inside = (drow >= 0) & (drow < self.size) & (dcol >= 0) & (dcol < self.size)
+        lag_idx = np.arange(lags)[:, None]
+        ids = idx[active]
+        hist = agent_hist[:, active]  # (k, Na); only active agents carry a trail
+        owners[lag_idx, hist] = ids
+        seen = owners[:, hist]  # (lag l, own lag k, Na): who stood on my lag-k cell at lag l
+        owners[lag_idx, hist] = -1  # leave the scratch map clean for the next call
+        others = (seen >= 0) & (seen != ids)
+        # Most recent visit by another agent; an explicit pairwise max over the few lags is
+        # several times faster than numpy's reduction along a short leading axis.
+        value = others[0] * self._lag_values[0]
+        for lag in range(1, lags):
+            np.maximum(value, others[lag] * self._lag_values[lag], out=value)
         if self.encoding == "reference":
             obstacle_value = np.zeros(self.grid_map.num_cells, dtype=np.float32)
-            for lag in range(self.trail_length, 0, -1):
-                obstacle_value[obstacle_trail[lag - 1]] = self._lag_values[lag]
-            obstacle_value[obstacle_pos] = 1.0
-            value = np.maximum(value, obstacle_value[agent_hist])
-        # Only active agents carry a trail; a finished agent's window is left as drawn.
-        mask = inside & active[None, :]
-        kk = np.broadcast_to(idx[None, :], agent_hist.shape)
-        grid[kk[mask], 1, drow[mask], dcol[mask]] = value[mask]
+            np.maximum.at(
+                obstacle_value,
+                obstacle_hist.ravel(),
+                np.repeat(self._lag_values, obstacle_hist.shape[1]),
+            )
+            np.maximum(value, obstacle_value[hist], out=value)
+        r = self.radius
+        drow = self._rows[hist] - self._rows[hist[0]] + r  # (k, Na)
+        dcol = self._cols[hist] - self._cols[hist[0]] + r
+        who = ids[None, :]
+        if lags - 1 > r:  # past cells are at most lags - 1 moves away: inside unless r is tiny
+            inside = (np.abs(drow - r) <= r) & (np.abs(dcol - r) <= r)
+            who, drow, dcol = np.broadcast_to(who, hist.shape)[inside], drow[inside], dcol[inside]
+            value = value[inside]
+        grid[who, self._agent_ch, drow, dcol] = value
