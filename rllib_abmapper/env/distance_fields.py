@@ -45,7 +45,7 @@ class DistanceOracle:
         self._neighbours = grid_map.neighbours(connectivity)
         # Padded neighbour table: -1 (off-map/static) points at an extra UNREACHABLE column.
         self._nbr_padded = np.where(self._neighbours >= 0, self._neighbours, grid_map.num_cells)
-        rows, cols = np.divmod(np.arange(grid_map.num_cells), grid_map.width)
+        rows, cols = grid_map.cell_rows, grid_map.cell_cols
         deltas = action_deltas(connectivity)
         self._rows, self._cols = rows, cols
         self._deltas = deltas.astype(np.float64)

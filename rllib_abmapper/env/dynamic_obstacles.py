@@ -149,13 +149,13 @@ class DynamicObstacles:
             target[repair] = self._local_repair(rng, np.flatnonzero(repair), occupied)
 
         moving = target != self.pos
-        width, cells = self.grid_map.width, self.grid_map.num_cells
+        cells = self.grid_map.num_cells
         # Vertex conflicts: the contender with the highest random priority goes, the others wait.
         priority = np.where(moving, rng.random(m), -1.0)
         best = np.full(cells, -1.0)
         np.maximum.at(best, target, priority)
         moving &= priority == best[target]
-        keys = np.where(moving, crossing_keys(self.pos, target, width), -1)
+        keys = np.where(moving, crossing_keys(self.pos, target, self.grid_map), -1)
         crossing = crossed(keys, keys, cells)
         moving &= ~crossing
         keys[crossing] = -1

@@ -68,6 +68,20 @@ class GridMap:
         """Flat indices of the free cells, ascending."""
         return np.flatnonzero(~self.obstacles.ravel())
 
+    @cached_property
+    def cell_rows(self) -> np.ndarray:
+        """`(H*W,)` row of each flat cell index (a lookup is cheaper than a division)."""
+        rows = np.arange(self.num_cells) // self.width
+        rows.setflags(write=False)
+        return rows
+
+    @cached_property
+    def cell_cols(self) -> np.ndarray:
+        """`(H*W,)` column of each flat cell index."""
+        cols = np.arange(self.num_cells) % self.width
+        cols.setflags(write=False)
+        return cols
+
     @property
     def obstacle_density(self) -> float:
         """Share of cells that are static obstacles."""

@@ -236,7 +236,7 @@ class GridWorld:
         vertex = ok & contested(np.where(ok, target, gm.num_cells + self._idx), gm.num_cells + self.num_agents)
         agent_hit |= vertex
         ok &= ~vertex
-        keys = np.where(ok, crossing_keys(pos, target, gm.width), -1)
+        keys = np.where(ok, crossing_keys(pos, target, gm), -1)
         cross_obstacle = ok & crossed(keys, self.obstacles.last_keys, gm.num_cells)
         cross_agent = ok & crossed(keys, keys, gm.num_cells)
         dynamic_hit |= cross_obstacle
@@ -353,11 +353,11 @@ class GridWorld:
             raise ValueError(
                 f"actions: expected shape ({self.num_agents},), one per agent, got {arr.shape}"
             )
-        if not np.issubdtype(arr.dtype, np.integer):
-            if not np.issubdtype(arr.dtype, np.floating) or (arr != np.round(arr)).any():
+        if arr.dtype.kind not in "iu":
+            if arr.dtype.kind != "f" or (arr != np.round(arr)).any():
                 raise ValueError(f"actions: expected integers, got dtype {arr.dtype}")
             arr = arr.astype(np.int64)
-        if arr.size and (arr.min() < 0 or arr.max() >= self.num_actions):
+        if arr.size and not 0 <= arr.min() <= arr.max() < self.num_actions:
             bad = arr[(arr < 0) | (arr >= self.num_actions)][0]
             raise ValueError(
                 f"actions: {bad} is out of range; allowed 0..{self.num_actions - 1} "
@@ -376,10 +376,9 @@ class GridWorld:
 
     def _off_route(self, new_pos: np.ndarray) -> np.ndarray:
         """`(N,)` Euclidean distance from each new cell to the path shown at the last step."""
-        w = self.grid_map.width
-        pr, pc = np.divmod(self._path, w)
-        nr, nc = np.divmod(new_pos, w)
-        d2 = (pr - nr[:, None]) ** 2 + (pc - nc[:, None]) ** 2
+        rows, cols = self.grid_map.cell_rows, self.grid_map.cell_cols
+        d2 = (rows[self._path] - rows[new_pos][:, None]) ** 2
+        d2 += (cols[self._path] - cols[new_pos][:, None]) ** 2
         return np.sqrt(d2.min(axis=1))
 
     def _observe(self) -> tuple[np.ndarray, np.ndarray]:

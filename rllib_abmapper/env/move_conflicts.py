@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from rllib_abmapper.env.grid_map import GridMap
 
-def crossing_keys(src: np.ndarray, dst: np.ndarray, width: int) -> np.ndarray:
+
+def crossing_keys(src: np.ndarray, dst: np.ndarray, grid_map: GridMap) -> np.ndarray:
     """Keys that identify a diagonal move by the 2x2 block it cuts and the diagonal it takes.
 
     Two diagonal moves cross (pass through each other at the block's centre) exactly when their
@@ -18,16 +20,16 @@ def crossing_keys(src: np.ndarray, dst: np.ndarray, width: int) -> np.ndarray:
     Args:
         src: `(K,)` flat cells the units leave.
         dst: `(K,)` flat cells they enter.
-        width: map width, to split flat indices into rows and columns.
+        grid_map: the map, to split flat indices into rows and columns.
 
     Returns:
         `(K,)` int64, `block * 2 + (main diagonal)` for diagonal moves and -1 for the others.
     """
-    src_r, src_c = np.divmod(src, width)
-    dst_r, dst_c = np.divmod(dst, width)
+    rows, cols = grid_map.cell_rows, grid_map.cell_cols
+    src_r, src_c, dst_r, dst_c = rows[src], cols[src], rows[dst], cols[dst]
     dr, dc = dst_r - src_r, dst_c - src_c
     diagonal = (dr != 0) & (dc != 0)
-    block = np.minimum(src_r, dst_r) * width + np.minimum(src_c, dst_c)
+    block = np.minimum(src_r, dst_r) * grid_map.width + np.minimum(src_c, dst_c)
     return np.where(diagonal, block * 2 + (dr == dc), -1)
 
 

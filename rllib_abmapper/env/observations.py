@@ -78,7 +78,7 @@ class ObservationBuilder:
         self._flat = self._layers.reshape(-1)
         # (H, W, C, V, V) view: the window of cell (row, col) is windows[row, col].
         self._windows = sliding_window_view(self._layers, (self.size, self.size), axis=(0, 1))
-        rows, cols = np.divmod(np.arange(grid_map.num_cells), w)
+        rows, cols = grid_map.cell_rows, grid_map.cell_cols
         self._rows, self._cols = rows, cols
         # Flat index of channel 0 of each map cell in the padded layers.
         self._cell0 = ((rows + r) * (w + 2 * r) + (cols + r)) * c
