@@ -66,7 +66,7 @@ class EnvConfig(BaseModel):
     obstacle_agitation: float = Field(0.5, ge=0.0)
     # Moves and observations.
     connectivity: Literal[4, 8] = 8
-    obs_radius: int = Field(7, ge=1, le=15)
+    obs_radius: int = Field(7, ge=3, le=15)  # the sub-goal, 3 cells ahead, must be in view
     observation: Literal["default", "reference"] = "default"
     trail_length: int = Field(3, ge=0, le=8)
     guidance_length: int = Field(7, ge=3, le=30)

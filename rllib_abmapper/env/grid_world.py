@@ -138,6 +138,7 @@ class GridWorld:
         self.observer = ObservationBuilder(gm, cfg.obs_radius, cfg.observation, cfg.trail_length)
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)
+        self.episode_over = True  # no episode until reset()
         # Fail now, not in the first reset on a remote worker, if tasks cannot be drawn.
         if self._fixed is None:
             self._sample_tasks(np.random.default_rng(0))
@@ -211,7 +212,7 @@ class GridWorld:
             actions: `(N,)` integer actions in `[0, num_actions)`; ignored for finished agents.
         """
         if self.episode_over:
-            raise RuntimeError("the episode is over; call reset() first")
+            raise RuntimeError("no episode is running (not reset yet, or over); call reset() first")
         actions = self._check_actions(actions)
         gm, cfg, rw = self.grid_map, self.config, self.config.rewards
         pos = self.hist[0]

@@ -1,0 +1,115 @@
+"""A classical, learning-free policy for the agents: Local Repair A* (LRA*), vectorized.
+
+The paper's comparison class, and the line a learned policy has to clear. Every agent follows a
+shortest path to its goal on the static map (the goal's distance field) and looks only at the
+units in its view: when its next cell is held by a unit, or about to be entered by a dynamic
+obstacle moving in a straight line, it re-plans locally, picking the free neighbour (or staying)
+with the smallest remaining distance plus random agitation that grows while it stays blocked, so
+that blocked agents eventually side-step instead of waiting forever (Silver 2005).
+
+With `yield_to_priority` (default), agents that pick the same cell, or crossing diagonals, settle
+it by a random priority drawn each step: the winner moves, the others stay. This is the one-step
+reservation of prioritised LRA*, the strongest form of the baseline; without it, contenders all
+fail and pay the collision penalty, as the environment's rules say.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.env.move_conflicts import crossed, crossing_keys
+
+_BACKTRACK_COST = 0.5
+
+
+class LRAStarPolicy:
+    """Local Repair A* for all agents of a `GridWorld` at once.
+
+    Args:
+        agitation: width of the uniform noise added to distances in a local re-plan, per step
+            the agent has been blocked (capped at `max_agitation`).
+        max_agitation: cap of the noise width.
+        yield_to_priority: settle contested cells by a random priority (module docstring).
+        seed: seed of the policy's own random generator.
+
+    Example:
+        >>> world = GridWorld({"scenario": "tiny", "seed": 0})
+        >>> _ = world.reset()
+        >>> policy = LRAStarPolicy(seed=0)
+        >>> while not world.episode_over:
+        ...     _ = world.step(policy.act(world))
+        >>> 0.0 <= world.metrics()["success_rate"] <= 1.0
+        True
+    """
+
+    def __init__(
+        self,
+        agitation: float = 0.4,
+        max_agitation: float = 2.5,
+        yield_to_priority: bool = True,
+        seed: int | None = None,
+    ):
+        self.agitation = agitation
+        self.max_agitation = max_agitation
+        self.yield_to_priority = yield_to_priority
+        self.rng = np.random.default_rng(seed)
+        self._blocked: np.ndarray | None = None
+
+    def act(self, world: GridWorld) -> np.ndarray:
+        """`(N,)` int64 actions for the world's current state."""
+        gm = world.grid_map
+        n = world.num_agents
+        pos = world.hist[0]
+        active = world.active
+        if self._blocked is None or self._blocked.shape != (n,) or world.t == 0:
+            self._blocked = np.zeros(n, dtype=np.int64)
+
+        occupied = np.zeros(gm.num_cells, dtype=bool)
+        blocking = active | (world.config.finished_agents == "block")
+        occupied[pos[blocking]] = True
+        occupied[world.obstacles.pos] = True
+        # Cells the obstacles will enter if they keep their last step's direction.
+        if world.obstacles.trail_length:
+            rows, cols = gm.cell_rows[world.obstacles.pos], gm.cell_cols[world.obstacles.pos]
+            prow = rows + (rows - gm.cell_rows[world.obstacles.trail[0]])
+            pcol = cols + (cols - gm.cell_cols[world.obstacles.trail[0]])
+            inside = (prow >= 0) & (prow < gm.height) & (pcol >= 0) & (pcol < gm.width)
+            ahead = (prow * gm.width + pcol)[inside]
+            occupied[ahead] = True
+
+        neighbours = gm.neighbours(world.config.connectivity)
+        cand = neighbours[pos]  # (N, A); column 0 is staying
+        valid = cand >= 0
+        safe = np.where(valid, cand, pos[:, None])
+        valid[:, 1:] &= ~occupied[safe[:, 1:]]
+        dist = world.oracle.dist[world.slots[:, None], safe].astype(np.float64)
+        noise_width = np.minimum(self.agitation * self._blocked, self.max_agitation)
+        score = dist + noise_width[:, None] * self.rng.random(cand.shape)
+        score += _BACKTRACK_COST * (cand == world.hist[1][:, None])
+        # Staying is the fallback, never preferred to an equally good free move.
+        score[:, 0] += 0.25
+        score[~valid] = np.inf
+        choice = np.argmin(score, axis=1)
+        target = safe[np.arange(n), choice]
+        choice = np.where(active, choice, 0)
+        target = np.where(active, target, pos)
+
+        if self.yield_to_priority:
+            moving = choice != 0
+            priority = np.where(moving, self.rng.random(n), -1.0)
+            best = np.full(gm.num_cells, -1.0)
+            np.maximum.at(best, target, priority)
+            moving &= priority == best[target]
+            keys = np.where(moving, crossing_keys(pos, target, gm), -1)
+            lose = crossed(keys, keys, gm.num_cells)
+            # Of two crossing agents, the one with the lower priority yields.
+            if lose.any():
+                block_best = np.full(2 * gm.num_cells, -1.0)
+                np.maximum.at(block_best, np.where(lose, keys >> 1, 0), np.where(lose, priority, -1))
+                moving &= ~lose | (priority == block_best[np.where(lose, keys >> 1, 0)])
+            choice = np.where(moving, choice, 0)
+
+        progressed = choice != 0
+        self._blocked = np.where(progressed, 0, self._blocked + 1)
+        return choice.astype(np.int64)

@@ -1,0 +1,386 @@
+"""RLlib `MultiAgentEnv` front-ends of the grid world, and their Tune registration.
+
+Two views of the same `GridWorld` core:
+
+* `TeamMAPFEnv`: all robots of a world are ONE RLlib agent, `"team"`, with `(N, ...)` observations
+  and a `MultiDiscrete([A] * N)` action. This is the layout AB-Mapper / Mapper's centralised
+  modules need (one forward pass sees every robot of an env step, rows in agent order). RLlib
+  rejects vector rewards, so the scalar reward is the team mean (or sum) and the per-robot rewards
+  and done flags travel in `infos["team"]`.
+* `PerAgentMAPFEnv`: one RLlib agent per robot (`agent_0..agent_{N-1}`), so stock RLlib
+  algorithms (PPO with a shared policy) run on it unchanged.
+
+Both wrap the same core, so the same seed and the same actions give the same trajectory.
+
+RLlib 2.60 details these classes follow (see `ray/rllib/env/multi_agent_env.py`,
+`multi_agent_env_runner.py`, `multi_agent_episode.py`):
+
+* `observation_spaces` / `action_spaces` are exhaustive dicts over `possible_agents`; the vector
+  env and the episodes read spaces from them, not from `observation_space`.
+* `super().__init__()` must run: the env checker silently skips envs without `_agent_ids`.
+* An agent that finishes stays in `agents` until the next `step()`; the checker compares the ids
+  of a step's return dicts with `agents` *after* the step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from ray.rllib.env.env_context import EnvContext
+from ray.rllib.env.multi_agent_env import MultiAgentEnv
+
+from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult
+
+#: The single RLlib agent id of `TeamMAPFEnv`.
+TEAM_AGENT_ID = "team"
+
+EnvConfigLike = Mapping[str, Any] | EnvContext | None
+
+
+def _check_int_actions(value: Any, shape: tuple[int, ...], num_actions: int, name: str) -> Any:
+    """Validates integer actions of a given shape in `[0, num_actions)`.
+
+    The core checks shapes and ranges too, but its messages speak of `actions` of the world; this
+    check runs first so the message names the RLlib agent the bad value came from.
+
+    Args:
+        value: the action(s) as RLlib (or a user) passed them.
+        shape: the expected shape (`()` for one `Discrete` action).
+        num_actions: size of each discrete action set.
+        name: how to name the value in the message, e.g. `actions['team']`.
+
+    Returns:
+        The actions as an int64 array of `shape`.
+
+    Raises:
+        ValueError: naming `name`, the expected shape and the allowed range.
+    """
+    arr = np.asarray(value)
+    if arr.shape != shape:
+        what = "one integer action" if shape == () else f"shape {shape}, one action per robot"
+        raise ValueError(f"{name}: expected {what}, got shape {arr.shape}")
+    # Integral floats are accepted like the core does (some clients send 3.0).
+    integral = np.issubdtype(arr.dtype, np.integer) or (
+        np.issubdtype(arr.dtype, np.floating) and bool((arr == np.round(arr)).all())
+    )
+    if not integral:
+        raise ValueError(f"{name}: expected integers in 0..{num_actions - 1}, got {arr.dtype}")
+    arr = arr.astype(np.int64)
+    bad = (arr < 0) | (arr >= num_actions)
+    if bad.any():
+        raise ValueError(
+            f"{name}: {arr[bad].flat[0]} is out of range; allowed 0..{num_actions - 1}"
+        )
+    return arr
+
+
+def _per_copy_seed(config: EnvConfigLike) -> EnvConfigLike:
+    """Gives each EnvRunner and vector sub-env its own seed stream derived from `seed`.
+
+    RLlib builds every copy of an env from the same `env_config`; a fixed `seed` would otherwise
+    make all copies play the same episodes. Copies are told apart by `EnvContext.worker_index`
+    and `vector_index`; a plain dict (a user's own env) keeps its seed unchanged.
+    """
+    if not isinstance(config, EnvContext) or config.get("seed") is None:
+        return config
+    if config.worker_index == 0 and config.vector_index == 0:
+        return config
+    mixed = np.random.SeedSequence([int(config["seed"]), config.worker_index, config.vector_index])
+    return {**config, "seed": int(mixed.generate_state(1)[0])}
+
+
+class _MAPFEnvBase(MultiAgentEnv):
+    """What both front-ends share: the core world and the reset-before-step guard."""
+
+    def __init__(self, config: EnvConfigLike = None):
+        # The world first: a bad env_config raises ConfigError before RLlib state is touched.
+        self.world = GridWorld(_per_copy_seed(config))
+        super().__init__()
+        self._needs_reset = True
+
+    def _check_running(self) -> None:
+        if self._needs_reset:
+            # Before its first reset the core has no state and would fail with an AttributeError.
+            raise RuntimeError(
+                f"{type(self).__name__}.step(): no episode is running; call reset() first"
+            )
+
+    def _step_world(self, actions: np.ndarray) -> StepResult:
+        self._check_running()
+        out = self.world.step(actions)
+        self._needs_reset = out.terminated or out.truncated
+        return out
+
+
+class TeamMAPFEnv(_MAPFEnvBase):
+    """All robots of one world as a single RLlib agent, `"team"`.
+
+    Observation (`Dict`): `grid` `(N, C, V, V)` in [0, 1], `vector` `(N, D)`, `positions`
+    `(N, 2)` (row, col) of each robot, `alive` `(N,)` (1.0 while the robot still acts). All
+    float32. Action: `MultiDiscrete([A] * N)`; actions of finished robots are ignored.
+
+    Reward: the mean (or, with `team_reward="sum"`, the sum) of the per-robot rewards over the
+    robots that were active before the step. `infos["team"]` carries `agent_rewards` `(N,)`
+    float32, `agent_dones` `(N,)` bool (reached or timed out, cumulative), `agent_reached` `(N,)`
+    bool (cumulative, so `agent_dones & ~agent_reached` are the timed-out robots) and, on the last
+    step, `episode_metrics` (`GridWorld.metrics()`). Reset infos carry the same arrays (zeros) so
+    every info of an episode has the same keys.
+
+    Args:
+        config: an `env_config` dict (RLlib passes an `EnvContext`), merged over its scenario.
+
+    Raises:
+        ConfigError: the config names an unknown key or an impossible value.
+    """
+
+    def __init__(self, config: EnvConfigLike = None):
+        super().__init__(config)
+        world = self.world
+        n, obs = world.num_agents, world.observer
+        c, v = obs.num_channels, obs.size
+        extent = float(max(world.grid_map.height, world.grid_map.width))
+        space = gym.spaces.Dict(
+            {
+                "grid": gym.spaces.Box(0.0, 1.0, (n, c, v, v), np.float32),
+                "vector": gym.spaces.Box(
+                    np.tile(obs.vector_low, (n, 1)).astype(np.float32),
+                    np.tile(obs.vector_high, (n, 1)).astype(np.float32),
+                    dtype=np.float32,
+                ),
+                "positions": gym.spaces.Box(0.0, extent, (n, 2), np.float32),
+                "alive": gym.spaces.Box(0.0, 1.0, (n,), np.float32),
+            }
+        )
+        self.observation_spaces = {TEAM_AGENT_ID: space}
+        self.action_spaces = {
+            TEAM_AGENT_ID: gym.spaces.MultiDiscrete(np.full(n, world.num_actions, np.int64))
+        }
+        self.possible_agents = [TEAM_AGENT_ID]
+        self.agents = [TEAM_AGENT_ID]
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Starts an episode.
+
+        Args:
+            seed: re-seeds the world (same seed, same episode).
+            options: scripted episodes, passed to `GridWorld.reset` (`starts`, `goals`, ...).
+
+        Returns:
+            `({"team": obs}, {"team": info})`.
+        """
+        super().reset(seed=seed, options=options)  # seeds gym's np_random for API parity
+        grid, vector = self.world.reset(seed=seed, options=options)
+        self._needs_reset = False
+        n = self.world.num_agents
+        info = {
+            "agent_rewards": np.zeros(n, np.float32),
+            "agent_dones": np.zeros(n, bool),
+            "agent_reached": np.zeros(n, bool),
+        }
+        return {TEAM_AGENT_ID: self._obs(grid, vector)}, {TEAM_AGENT_ID: info}
+
+    def step(
+        self, action_dict: Mapping[str, Any]
+    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+        """Advances the world one step with one action per robot.
+
+        Args:
+            action_dict: `{"team": (N,) ints in [0, A)}`.
+
+        Returns:
+            `(obs, rewards, terminateds, truncateds, infos)`, each keyed by `"team"`; the done
+            dicts also carry `"__all__"`.
+
+        Raises:
+            ValueError: `"team"` is missing, another key is present, or the action has the wrong
+                shape, type or range.
+        """
+        world = self.world
+        self._check_running()
+        extra = sorted(set(action_dict) - {TEAM_AGENT_ID})
+        if extra or TEAM_AGENT_ID not in action_dict:
+            raise ValueError(
+                f"actions: expected exactly one key, the team agent {TEAM_AGENT_ID!r}, holding "
+                f"({world.num_agents},) ints in 0..{world.num_actions - 1}; got keys "
+                f"{sorted(map(str, action_dict))}"
+            )
+        actions = _check_int_actions(
+            action_dict[TEAM_AGENT_ID],
+            (world.num_agents,),
+            world.num_actions,
+            f"actions[{TEAM_AGENT_ID!r}] (team agent)",
+        )
+        was_active = world.status == ACTIVE
+        out = self._step_world(actions)
+
+        # Finished robots' rewards are 0 in the core; the mean counts only robots that acted,
+        # so the team reward does not shrink as robots arrive.
+        if self.world.config.team_reward == "sum":
+            reward = float(out.rewards.sum())
+        else:
+            reward = float(out.rewards[was_active].mean()) if was_active.any() else 0.0
+        info: dict[str, Any] = {
+            "agent_rewards": out.rewards.astype(np.float32),
+            "agent_dones": world.status != ACTIVE,
+            "agent_reached": world.status == REACHED,
+        }
+        if world.episode_over:
+            info["episode_metrics"] = world.metrics()
+        obs = {TEAM_AGENT_ID: self._obs(out.grid, out.vector)}
+        terminated, truncated = bool(out.terminated), bool(out.truncated)
+        return (
+            obs,
+            {TEAM_AGENT_ID: reward},
+            {TEAM_AGENT_ID: terminated, "__all__": terminated},
+            {TEAM_AGENT_ID: truncated, "__all__": truncated},
+            {TEAM_AGENT_ID: info},
+        )
+
+    def _obs(self, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
+        return {
+            "grid": grid,
+            "vector": vector,
+            "positions": self.world.positions.astype(np.float32),
+            "alive": (self.world.status == ACTIVE).astype(np.float32),
+        }
+
+
+class PerAgentMAPFEnv(_MAPFEnvBase):
+    """One RLlib agent per robot, `agent_0..agent_{N-1}`, for stock RLlib algorithms.
+
+    Observation: `Dict(grid=(C, V, V), vector=(D,))`, or with `flatten_observations=True` a flat
+    float32 `Box` of `C * V * V + D` (grid flattened, then vector) so stock MLP encoders apply.
+    Action: `Discrete(A)`.
+
+    A robot that reaches its goal is `terminated`, one that runs out of steps `truncated`, in that
+    step; it leaves `agents` at the next `step()` and gets no further observations. When the
+    episode ends, every robot still present gets its final observation, terminated if it reached
+    its goal and truncated otherwise, and `"__all__"` follows the world. Robots missing from an
+    action dict stay where they are (action 0). Infos are `{}`, except at the last step where each
+    present robot's info holds `episode_metrics`.
+
+    Args:
+        config: an `env_config` dict (RLlib passes an `EnvContext`), merged over its scenario.
+
+    Raises:
+        ConfigError: the config names an unknown key or an impossible value.
+    """
+
+    def __init__(self, config: EnvConfigLike = None):
+        super().__init__(config)
+        world = self.world
+        obs = world.observer
+        c, v = obs.num_channels, obs.size
+        self.flatten = bool(world.config.flatten_observations)
+        if self.flatten:
+            space: gym.Space = gym.spaces.Box(
+                np.concatenate([np.zeros(c * v * v, np.float32), obs.vector_low]),
+                np.concatenate([np.ones(c * v * v, np.float32), obs.vector_high]),
+                dtype=np.float32,
+            )
+        else:
+            space = gym.spaces.Dict(
+                {
+                    "grid": gym.spaces.Box(0.0, 1.0, (c, v, v), np.float32),
+                    "vector": gym.spaces.Box(
+                        obs.vector_low.astype(np.float32),
+                        obs.vector_high.astype(np.float32),
+                        dtype=np.float32,
+                    ),
+                }
+            )
+        self.possible_agents = [f"agent_{i}" for i in range(world.num_agents)]
+        self.agents = list(self.possible_agents)
+        self._index = {aid: i for i, aid in enumerate(self.possible_agents)}
+        # One space object per id; the spaces are immutable in practice, so sharing is fine.
+        self.observation_spaces = dict.fromkeys(self.possible_agents, space)
+        self.action_spaces = dict.fromkeys(
+            self.possible_agents, gym.spaces.Discrete(world.num_actions)
+        )
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Starts an episode; every robot is present.
+
+        Args:
+            seed: re-seeds the world (same seed, same episode).
+            options: scripted episodes, passed to `GridWorld.reset` (`starts`, `goals`, ...).
+
+        Returns:
+            `(obs, infos)` keyed by every agent id.
+        """
+        super().reset(seed=seed, options=options)
+        grid, vector = self.world.reset(seed=seed, options=options)
+        self._needs_reset = False
+        self.agents = list(self.possible_agents)
+        obs = self._obs(grid, vector, range(self.world.num_agents))
+        return obs, {aid: {} for aid in self.agents}
+
+    def step(
+        self, action_dict: Mapping[str, Any]
+    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+        """Advances the world one step.
+
+        Args:
+            action_dict: `{agent_id: int in [0, A)}` for (a subset of) the present robots;
+                missing robots stay in place.
+
+        Returns:
+            `(obs, rewards, terminateds, truncateds, infos)` for the robots that were active before
+            the step; the done dicts also carry `"__all__"`.
+
+        Raises:
+            ValueError: an unknown or already finished agent id, or a bad action value.
+        """
+        world = self.world
+        self._check_running()
+        # Robots that finished at the previous step leave now, not then (RLlib's env checker
+        # and episodes expect a done agent to still be listed right after its last step).
+        active = world.status == ACTIVE
+        self.agents = [aid for aid in self.possible_agents if active[self._index[aid]]]
+
+        actions = np.zeros(world.num_agents, np.int64)
+        for aid, value in action_dict.items():
+            i = self._index.get(aid)
+            if i is None:
+                raise ValueError(
+                    f"actions: unknown agent id {aid!r}; allowed: agent_0..agent_"
+                    f"{world.num_agents - 1}"
+                )
+            if not active[i]:
+                raise ValueError(
+                    f"actions[{aid!r}]: the agent already finished (reached its goal or ran "
+                    "out of steps) and left the episode; send actions only for agents whose "
+                    "last terminated and truncated flags were False"
+                )
+            actions[i] = _check_int_actions(value, (), world.num_actions, f"actions[{aid!r}]")
+
+        out = self._step_world(actions)
+        stepped = np.flatnonzero(active)
+        over = bool(out.terminated or out.truncated)
+        obs = self._obs(out.grid, out.vector, stepped)
+        rewards, terminateds, truncateds, infos = {}, {}, {}, {}
+        metrics = world.metrics() if over else None
+        for i in stepped:
+            aid = self.possible_agents[i]
+            rewards[aid] = float(out.rewards[i])
+            terminateds[aid] = bool(out.reached[i])
+            # At the end of the episode, robots still on their way are cut off: truncated.
+            truncateds[aid] = bool(out.timed_out[i] or (over and not out.reached[i]))
+            infos[aid] = {} if metrics is None else {"episode_metrics": dict(metrics)}
+        terminateds["__all__"] = bool(out.terminated)
+        truncateds["__all__"] = bool(out.truncated)
+        return obs, rewards, terminateds, truncateds, infos
+
+    def _obs(self, grid: np.ndarray, vector: np.ndarray, rows: Any) -> dict[str, Any]:
+        ids = self.possible_agents
+        if self.flatten:
+            flat = np.concatenate([grid.reshape(grid.shape[0], -1), vector], axis=1)
+            return {ids[i]: flat[i] for i in rows}
+        return {ids[i]: {"grid": grid[i], "vector": vector[i]} for i in rows}

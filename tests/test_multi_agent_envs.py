@@ -1,0 +1,374 @@
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from ray.rllib.env.env_context import EnvContext
+from ray.rllib.utils.pre_checks.env import check_multiagent_environments
+from ray.tune.registry import ENV_CREATOR, _global_registry
+
+import rllib_abmapper
+from rllib_abmapper import GridWorld, PerAgentMAPFEnv, TeamMAPFEnv, make_env_config
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.multi_agent_envs import TEAM_AGENT_ID
+from rllib_abmapper.registration import ENV_NAMES
+
+SCENARIOS = ["tiny", "crowded_1"]
+
+
+def _greedy_actions(world: GridWorld) -> np.ndarray:
+    """Shortest-path moves for every agent (finished agents get 0, ignored anyway)."""
+    nxt = world.oracle.next[world.slots, world.hist[0]]
+    delta = np.stack(np.divmod(nxt, world.grid_map.width), axis=1) - world.positions
+    match = (delta[:, None, :] == np.asarray(world.deltas)[None]).all(-1)
+    return np.where(match.any(1), match.argmax(1), 0)
+
+
+def _per_agent_actions(env: PerAgentMAPFEnv, actions: np.ndarray, keep: np.ndarray) -> dict:
+    """The team action as a per-agent dict over the active robots, dropping those where ~keep."""
+    active = env.world.status == 0
+    return {f"agent_{i}": int(actions[i]) for i in np.flatnonzero(active & keep)}
+
+
+def _spaces_contain(env, obs: dict) -> None:
+    for aid, o in obs.items():
+        space = env.get_observation_space(aid)
+        assert space.contains(o), f"{aid}: observation outside {space}"
+
+
+# ---------------------------------------------------------------------------------------------
+# RLlib's own checker
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize(
+    ("cls", "extra"),
+    [(TeamMAPFEnv, {}), (PerAgentMAPFEnv, {}), (PerAgentMAPFEnv, {"flatten_observations": True})],
+    ids=["team", "per_agent", "per_agent_flat"],
+)
+def test_rllib_env_checker(scenario, cls, extra):
+    env = cls({"scenario": scenario, **extra})
+    # The checker returns silently (a log warning only) when these are missing.
+    assert all(hasattr(env, a) for a in ("observation_space", "action_space", "_agent_ids"))
+    check_multiagent_environments(env)
+    assert set(env.observation_spaces) == set(env.action_spaces) == set(env.possible_agents)
+
+
+def test_spaces_and_shapes():
+    team = TeamMAPFEnv({"scenario": "tiny"})
+    w = team.world
+    n, c, v, d = w.num_agents, w.observer.num_channels, w.observer.size, w.observer.vector_size
+    space = team.observation_spaces[TEAM_AGENT_ID]
+    assert space["grid"].shape == (n, c, v, v)
+    assert space["vector"].shape == (n, d)
+    assert space["positions"].shape == (n, 2)
+    assert space["alive"].shape == (n,)
+    assert all(s.dtype == np.float32 for s in space.spaces.values())
+    assert space["positions"].high.max() == max(w.grid_map.height, w.grid_map.width)
+    act = team.action_spaces[TEAM_AGENT_ID]
+    assert isinstance(act, gym.spaces.MultiDiscrete)
+    assert act.nvec.tolist() == [w.num_actions] * n
+    assert team.possible_agents == team.agents == [TEAM_AGENT_ID]
+
+    per = PerAgentMAPFEnv({"scenario": "tiny"})
+    assert per.possible_agents == [f"agent_{i}" for i in range(n)]
+    assert per.observation_spaces["agent_0"]["grid"].shape == (c, v, v)
+    assert per.action_spaces["agent_3"] == gym.spaces.Discrete(w.num_actions)
+    flat = PerAgentMAPFEnv({"scenario": "tiny", "flatten_observations": True})
+    box = flat.observation_spaces["agent_0"]
+    assert isinstance(box, gym.spaces.Box)
+    assert box.shape == (c * v * v + d,)
+    assert box.dtype == np.float32
+    np.testing.assert_array_equal(box.high[-d:], w.observer.vector_high)
+
+
+def test_flat_observation_is_grid_then_vector():
+    kw = {"scenario": "tiny", "seed": 3}
+    obs, _ = PerAgentMAPFEnv(kw).reset(seed=5)
+    flat, _ = PerAgentMAPFEnv({**kw, "flatten_observations": True}).reset(seed=5)
+    for aid, o in obs.items():
+        np.testing.assert_array_equal(flat[aid], np.concatenate([o["grid"].ravel(), o["vector"]]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Rollouts
+
+
+@pytest.mark.parametrize(
+    ("scenario", "team_reward"), [("tiny", "mean"), ("tiny", "sum"), ("crowded_1", "mean")]
+)
+def test_team_rollout(scenario, team_reward):
+    env = TeamMAPFEnv({"scenario": scenario, "team_reward": team_reward})
+    rng = np.random.default_rng(0)
+    env.action_spaces[TEAM_AGENT_ID].seed(0)
+    partial_steps = 0  # steps where some but not all robots still act: the mean's subset matters
+    for episode in range(2):
+        obs, infos = env.reset(seed=episode)
+        _spaces_contain(env, obs)
+        assert not infos[TEAM_AGENT_ID]["agent_dones"].any()
+        alive = obs[TEAM_AGENT_ID]["alive"].astype(bool)
+        assert alive.all()
+        all_flags, steps = [], 0
+        while True:
+            action = env.action_spaces[TEAM_AGENT_ID].sample()
+            if rng.random() < 0.5:  # mix in goal-directed moves so some robots arrive
+                action = _greedy_actions(env.world)
+            obs, rew, term, trunc, info = env.step({TEAM_AGENT_ID: action})
+            steps += 1
+            o, i = obs[TEAM_AGENT_ID], info[TEAM_AGENT_ID]
+            _spaces_contain(env, obs)
+            assert all(a.dtype == np.float32 for a in o.values())
+            assert isinstance(rew[TEAM_AGENT_ID], float)
+            ar = i["agent_rewards"]
+            assert ar.shape == (env.world.num_agents,)
+            assert ar.dtype == np.float32
+            assert (ar[~alive] == 0).all()
+            expected = ar.sum() if team_reward == "sum" else ar[alive].mean()
+            assert rew[TEAM_AGENT_ID] == pytest.approx(float(expected), rel=1e-6, abs=1e-6)
+            # Done flags are cumulative and agree with the alive mask and the world.
+            new_alive = o["alive"].astype(bool)
+            np.testing.assert_array_equal(i["agent_dones"], ~new_alive)
+            assert not (~alive & new_alive).any()  # a finished robot never acts again
+            assert (i["agent_reached"] <= i["agent_dones"]).all()
+            np.testing.assert_array_equal(i["agent_reached"], env.world.status == 1)
+            np.testing.assert_array_equal(o["positions"], env.world.positions)
+            partial_steps += bool(0 < alive.sum() < alive.size)
+            alive = new_alive
+            assert term[TEAM_AGENT_ID] == term["__all__"]
+            assert trunc[TEAM_AGENT_ID] == trunc["__all__"]
+            over = term["__all__"] or trunc["__all__"]
+            all_flags.append(over)
+            assert ("episode_metrics" in i) == over
+            if over:
+                break
+        assert all_flags.count(True) == 1
+        assert steps <= env.world.max_steps
+        metrics = i["episode_metrics"]
+        assert all(isinstance(v, float) for v in metrics.values())
+        assert metrics["episode_length"] == steps
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step({TEAM_AGENT_ID: np.zeros(env.world.num_agents, np.int64)})
+    assert partial_steps > 0
+
+
+@pytest.mark.parametrize(
+    ("scenario", "flatten"), [("tiny", False), ("tiny", True), ("crowded_1", False)]
+)
+def test_per_agent_rollout(scenario, flatten):
+    env = PerAgentMAPFEnv({"scenario": scenario, "flatten_observations": flatten})
+    rng = np.random.default_rng(1)
+    env.action_spaces["agent_0"].seed(1)
+    left_early = 0  # robots that left before the end of their episode
+    for episode in range(2):
+        obs, infos = env.reset(seed=10 + episode)
+        assert set(obs) == set(infos) == set(env.agents) == set(env.possible_agents)
+        _spaces_contain(env, obs)
+        present, done_last, all_flags = set(obs), set(), []
+        while True:
+            # RLlib acts only for agents whose last done flags were False.
+            acting = [aid for aid in obs if aid not in done_last]
+            greedy = _greedy_actions(env.world)
+            actions = {aid: env.action_spaces[aid].sample() for aid in acting}
+            actions.update({aid: int(greedy[int(aid[6:])]) for aid in acting if rng.random() < 0.5})
+            obs, rew, term, trunc, info = env.step(actions)
+            # Agents done at the previous step are gone now, from obs and from agents.
+            assert not done_last & set(obs)
+            assert set(env.agents) == present - done_last
+            left_early += len(done_last)
+            present = set(env.agents)
+            assert set(obs) == set(rew) == set(info) == present
+            assert set(term) == set(trunc) == present | {"__all__"}
+            _spaces_contain(env, obs)
+            assert all(isinstance(r, float) for r in rew.values())
+            over = term["__all__"] or trunc["__all__"]
+            all_flags.append(over)
+            done_last = {a for a in present if term[a] or trunc[a]}
+            for aid in present:
+                i = int(aid[6:])
+                assert term[aid] == (env.world.status[i] == 1)
+                assert not (term[aid] and trunc[aid])
+                assert ("episode_metrics" in info[aid]) == over
+                if not over:
+                    assert info[aid] == {}
+            if over:
+                # Every robot still present ends now, with its final observation.
+                assert done_last == present
+                break
+        assert all_flags.count(True) == 1
+        assert term["__all__"] != trunc["__all__"]
+        assert env.world.episode_over
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step({})
+    assert left_early > 0
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_team_and_per_agent_give_the_same_trajectory(scenario):
+    team = TeamMAPFEnv({"scenario": scenario})
+    per = PerAgentMAPFEnv({"scenario": scenario})
+    rng = np.random.default_rng(2)
+    for seed in (0, 7):
+        t_obs, _ = team.reset(seed=seed)
+        p_obs, _ = per.reset(seed=seed)
+        n = team.world.num_agents
+        while True:
+            for aid, o in p_obs.items():
+                i = int(aid[6:])
+                np.testing.assert_array_equal(o["grid"], t_obs[TEAM_AGENT_ID]["grid"][i])
+                np.testing.assert_array_equal(o["vector"], t_obs[TEAM_AGENT_ID]["vector"][i])
+            actions = rng.integers(0, team.world.num_actions, n)
+            actions = np.where(rng.random(n) < 0.5, _greedy_actions(team.world), actions)
+            # Agents left out of the per-agent dict stay put: the same as action 0.
+            keep = rng.random(n) < 0.8
+            actions = np.where(keep, actions, 0)
+            p_act = _per_agent_actions(per, actions, keep)
+            alive_before = {f"agent_{i}" for i in np.flatnonzero(t_obs[TEAM_AGENT_ID]["alive"])}
+            t_obs, _, t_term, t_trunc, t_info = team.step({TEAM_AGENT_ID: actions})
+            p_obs, p_rew, p_term, p_trunc, p_info = per.step(p_act)
+            ar = t_info[TEAM_AGENT_ID]["agent_rewards"]
+            for aid, r in p_rew.items():
+                assert r == float(ar[int(aid[6:])])
+            assert set(p_rew) == alive_before
+            assert sum(p_rew.values()) == pytest.approx(float(ar.sum()), abs=1e-5)
+            np.testing.assert_array_equal(team.world.positions, per.world.positions)
+            assert t_term["__all__"] == p_term["__all__"]
+            assert t_trunc["__all__"] == p_trunc["__all__"]
+            if t_term["__all__"] or t_trunc["__all__"]:
+                assert t_info[TEAM_AGENT_ID]["episode_metrics"] == pytest.approx(
+                    next(iter(p_info.values()))["episode_metrics"], nan_ok=True
+                )
+                break
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors
+
+
+def test_team_bad_actions():
+    env = TeamMAPFEnv({"scenario": "tiny"})
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({TEAM_AGENT_ID: np.zeros(4, np.int64)})
+    env.reset(seed=0)
+    n, a = env.world.num_agents, env.world.num_actions
+    with pytest.raises(ValueError, match=r"actions.*'team'"):
+        env.step({})
+    with pytest.raises(ValueError, match=r"actions.*'team'.*'agent_0'"):
+        env.step({TEAM_AGENT_ID: np.zeros(n, np.int64), "agent_0": 0})
+    with pytest.raises(ValueError, match=rf"actions\['team'\].*shape \({n},\)"):
+        env.step({TEAM_AGENT_ID: np.zeros(n + 1, np.int64)})
+    with pytest.raises(ValueError, match=rf"actions\['team'\].*{a}.*allowed 0\.\.{a - 1}"):
+        env.step({TEAM_AGENT_ID: np.full(n, a)})
+    with pytest.raises(ValueError, match=r"actions\['team'\].*-1"):
+        env.step({TEAM_AGENT_ID: np.full(n, -1)})
+    with pytest.raises(ValueError, match=r"actions\['team'\].*integers"):
+        env.step({TEAM_AGENT_ID: np.full(n, 0.5)})
+    # Rejected actions leave the world untouched; integral floats are accepted.
+    assert env.world.t == 0
+    env.step({TEAM_AGENT_ID: np.zeros(n, np.float64)})
+    assert env.world.t == 1
+
+
+def test_per_agent_bad_actions():
+    env = PerAgentMAPFEnv({"scenario": "tiny", "num_dynamic_obstacles": 0})
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    env.reset(seed=0)
+    a = env.world.num_actions
+    with pytest.raises(ValueError, match="'robot_1'"):
+        env.step({"robot_1": 0})
+    with pytest.raises(ValueError, match="'agent_9'"):
+        env.step({"agent_9": 0})
+    with pytest.raises(ValueError, match=rf"actions\['agent_2'\].*{a}.*allowed 0\.\.{a - 1}"):
+        env.step({"agent_0": 0, "agent_2": a})
+    with pytest.raises(ValueError, match=r"actions\['agent_1'\].*shape"):
+        env.step({"agent_1": np.array([1, 2])})
+    assert env.world.t == 0
+    # Walk greedily until some robot arrives while the episode goes on; acting for it then fails.
+    while True:
+        greedy = _greedy_actions(env.world)
+        acting = np.flatnonzero(env.world.status == 0)
+        obs, _, term, trunc, _ = env.step({f"agent_{i}": int(greedy[i]) for i in acting})
+        finished = [aid for aid in obs if term[aid] or trunc[aid]]
+        assert not (term["__all__"] or trunc["__all__"]), "no robot finished before the end"
+        if finished:
+            break
+    still = [aid for aid in env.agents if aid not in finished]
+    with pytest.raises(ValueError, match=rf"actions\[{finished[0]!r}\].*finished"):
+        env.step({finished[0]: 0})
+    obs, *_ = env.step({still[0]: 0})  # an empty or partial dict is fine
+    assert finished[0] not in obs
+    assert finished[0] not in env.agents
+
+
+@pytest.mark.parametrize("cls", [TeamMAPFEnv, PerAgentMAPFEnv])
+def test_bad_env_config_raises_config_error(cls):
+    with pytest.raises(ConfigError, match=r"num_agnets.*did you mean 'num_agents'"):
+        cls({"scenario": "tiny", "num_agnets": 3})
+    with pytest.raises(ConfigError, match="scenario"):
+        cls({"scenario": "nope"})
+    with pytest.raises(ConfigError, match="team_reward"):
+        cls({"scenario": "tiny", "team_reward": "max"})
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration
+
+
+def test_registered_with_tune():
+    assert rllib_abmapper.TeamMAPFEnv is TeamMAPFEnv
+    assert rllib_abmapper.make_env_config is make_env_config
+    rllib_abmapper.register()  # idempotent
+    for key, cls in (("team", TeamMAPFEnv), ("per_agent", PerAgentMAPFEnv)):
+        name = ENV_NAMES[key]
+        assert _global_registry.contains(ENV_CREATOR, name)
+        creator = _global_registry.get(ENV_CREATOR, name)
+        env = creator({"scenario": "tiny"})
+        assert isinstance(env, cls)
+        assert env.world.num_agents == 4
+        env = creator(EnvContext({"scenario": "tiny", "seed": 1}, worker_index=0))
+        assert env.world.config.seed == 1
+        with pytest.raises(ConfigError):
+            creator({"scenario": "tiny", "bogus": 1})
+
+
+# ---------------------------------------------------------------------------------------------
+# Real RLlib
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    import ray
+    import torch
+
+    torch.set_num_threads(1)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # Tune pushes registered names to the cluster only once per process; re-register in case an
+    # earlier session in this process already consumed them.
+    rllib_abmapper.register()
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_stock_ppo_trains_on_per_agent_env(ray_session):
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
+
+    config = (
+        PPOConfig()
+        .environment(
+            ENV_NAMES["per_agent"], env_config={"scenario": "tiny", "flatten_observations": True}
+        )
+        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda aid, *a, **k: "shared")
+        .env_runners(num_env_runners=0, rollout_fragment_length=32)
+        .training(train_batch_size_per_learner=64, minibatch_size=32, num_epochs=1)
+        .rl_module(model_config={"fcnet_hiddens": [32]})
+    )
+    algo = config.build_algo()
+    try:
+        result = algo.train()
+    finally:
+        algo.stop()
+    runner = result[ENV_RUNNER_RESULTS]
+    assert runner[NUM_ENV_STEPS_SAMPLED_LIFETIME] > 0
+    assert "shared" in result["learners"]
