@@ -70,13 +70,11 @@ class LRAStarPolicy:
         occupied[pos[blocking]] = True
         occupied[world.obstacles.pos] = True
         # Cells the obstacles will enter if they keep their last step's direction.
-        if world.obstacles.trail_length:
-            rows, cols = gm.cell_rows[world.obstacles.pos], gm.cell_cols[world.obstacles.pos]
-            prow = rows + (rows - gm.cell_rows[world.obstacles.trail[0]])
-            pcol = cols + (cols - gm.cell_cols[world.obstacles.trail[0]])
-            inside = (prow >= 0) & (prow < gm.height) & (pcol >= 0) & (pcol < gm.width)
-            ahead = (prow * gm.width + pcol)[inside]
-            occupied[ahead] = True
+        rows, cols = gm.cell_rows[world.obstacles.pos], gm.cell_cols[world.obstacles.pos]
+        prow = rows + (rows - gm.cell_rows[world.obstacles.trail[0]])
+        pcol = cols + (cols - gm.cell_cols[world.obstacles.trail[0]])
+        inside = (prow >= 0) & (prow < gm.height) & (pcol >= 0) & (pcol < gm.width)
+        occupied[(prow * gm.width + pcol)[inside]] = True
 
         neighbours = gm.neighbours(world.config.connectivity)
         cand = neighbours[pos]  # (N, A); column 0 is staying

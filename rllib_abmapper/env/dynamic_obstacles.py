@@ -34,7 +34,8 @@ class DynamicObstacles:
         blind_fraction: share of obstacles that are blind to agents.
         patience: steps a blind obstacle waits behind an agent before going around it.
         agitation: width of the uniform noise added to distances in a local re-plan.
-        trail_length: how many past positions `trail` keeps.
+        trail_length: how many past positions `trail` keeps (at least 1: a local re-plan avoids
+            stepping straight back).
 
     Attributes:
         pos: `(M,)` flat cells at the current step.
@@ -60,6 +61,8 @@ class DynamicObstacles:
         self.blind_fraction = blind_fraction
         self.patience = patience
         self.agitation = agitation
+        if trail_length < 1:
+            raise ValueError(f"trail_length must be at least 1, got {trail_length}")
         self.trail_length = trail_length
         self._neighbours = grid_map.neighbours(oracle.connectivity)
         self._components = grid_map.components(oracle.connectivity)
@@ -118,7 +121,11 @@ class DynamicObstacles:
             ok = (comp[draw] == comp[self.pos[idx]]) & (draw != self.pos[idx])
             self.goal[idx[ok]] = draw[ok]
             idx = idx[~ok]
-        self.goal[idx] = self.pos[idx]  # nothing reachable: the obstacle idles where it is
+        # Left after the random rounds: obstacles in small pockets. Search their pocket; an
+        # obstacle with no other allowed cell in reach idles where it is.
+        for i in idx.tolist():
+            options = pool[(comp[pool] == comp[self.pos[i]]) & (pool != self.pos[i])]
+            self.goal[i] = rng.choice(options) if options.size else self.pos[i]
         live = np.concatenate([self.goal, self._agent_goals])
         self.slot[which] = self.oracle.slots(self.goal[which], keep=live)
 
@@ -163,9 +170,8 @@ class DynamicObstacles:
 
         self.waited = np.where(moving, 0, self.waited + (blocked & ~arrived))
         self.last_keys = keys
-        if self.trail_length:
-            self.trail[1:] = self.trail[:-1]
-            self.trail[0] = self.pos
+        self.trail[1:] = self.trail[:-1]
+        self.trail[0] = self.pos
         self.pos = target
         return prev
 
@@ -180,7 +186,6 @@ class DynamicObstacles:
         valid[:, 1:] &= ~occupied[safe[:, 1:]]
         dist = self.oracle.dist[self.slot[idx, None], safe].astype(np.float64)
         score = dist + self.agitation * rng.random(cand.shape)
-        if self.trail_length:
-            score += _BACKTRACK_COST * (cand == self.trail[0, idx, None])
+        score += _BACKTRACK_COST * (cand == self.trail[0, idx, None])
         score[~valid] = np.inf
         return cand[np.arange(idx.size), np.argmin(score, axis=1)]

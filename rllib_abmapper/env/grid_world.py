@@ -65,7 +65,7 @@ def build_map(config: EnvConfig) -> tuple[GridMap, np.ndarray | None, np.ndarray
     if config.map_file is not None:
         spec = load_map(config.map_file)
     elif config.map_ascii is not None:
-        spec = parse_ascii(config.map_ascii, source="env_config.map_ascii")
+        spec = parse_ascii(config.map_ascii, source="map_ascii")
     else:
         try:
             grid = generate_map(
@@ -102,20 +102,14 @@ class GridWorld:
         try:
             self.grid_map, fixed_starts, fixed_goals = build_map(cfg)
         except MapFormatError as err:
-            raise ConfigError(f"env_config.map_file: {err}") from None
+            field = "map_file" if cfg.map_file is not None else "map_ascii"
+            raise ConfigError(f"env_config.{field}: {err}") from None
         gm = self.grid_map
         self.num_agents = n = cfg.num_agents
         self.deltas = action_deltas(cfg.connectivity)
         self.num_actions = len(self.deltas)
         self._neighbours = gm.neighbours(cfg.connectivity)
         self._components = gm.components(cfg.connectivity)
-        free = gm.free_cells.size
-        if n + cfg.num_dynamic_obstacles > free:
-            raise ConfigError(
-                f"env_config.num_agents: {n} agents and {cfg.num_dynamic_obstacles} dynamic "
-                f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "
-                f"{free} free cells; allowed: num_agents <= {free - cfg.num_dynamic_obstacles}"
-            )
         self._fixed: tuple[np.ndarray, np.ndarray] | None = None
         if fixed_starts is not None and fixed_goals is not None:
             if len(fixed_starts) != n:
@@ -125,6 +119,22 @@ class GridWorld:
                 )
             self._fixed = (self._flat(fixed_starts), self._flat(fixed_goals))
             check_fixed_tasks(gm, self._components, *self._fixed, n)
+        free = gm.free_cells.size
+        if n + cfg.num_dynamic_obstacles > free:
+            room = free - cfg.num_dynamic_obstacles
+            allowed = (
+                f"num_agents <= {room}"
+                if room >= 1
+                else f"num_dynamic_obstacles <= {free - n}"
+                if free > n
+                else f"num_agents < {free}"
+            )
+            field = "num_agents" if room >= 1 else "num_dynamic_obstacles"
+            raise ConfigError(
+                f"env_config.{field}: {n} agents and {cfg.num_dynamic_obstacles} dynamic "
+                f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "
+                f"{free} free cells; allowed: {allowed}"
+            )
         self.oracle = shared_oracle(gm, cfg.connectivity)
         self.obstacles = DynamicObstacles(
             gm,
@@ -133,7 +143,8 @@ class GridWorld:
             cfg.blind_obstacle_fraction,
             cfg.obstacle_patience,
             cfg.obstacle_agitation,
-            cfg.trail_length,
+            # The obstacles' backtrack cost needs their last cell even without drawn trails.
+            max(cfg.trail_length, 1),
         )
         self.observer = ObservationBuilder(gm, cfg.obs_radius, cfg.observation, cfg.trail_length)
         self.rng = np.random.default_rng(cfg.seed)
@@ -197,7 +208,9 @@ class GridWorld:
             None if obs_goal is None else self._flat(obs_goal),
         )
         self.t = 0
-        self.hist = np.repeat(starts[None], self.config.trail_length + 1, axis=0)
+        # Cells now and in the last steps, row 0 now: at least 2 rows, since the oscillation
+        # penalty needs the cell of the step before, whatever trail the observations draw.
+        self.hist = np.repeat(starts[None], max(self.config.trail_length, 1) + 1, axis=0)
         self.status = np.zeros(n, dtype=np.int8)
         self.arrival = np.full(n, -1, dtype=np.int64)
         self.collisions = np.zeros((3, n), dtype=np.int64)  # static, dynamic, agent
@@ -250,8 +263,7 @@ class GridWorld:
         reward += static_hit * rw.static_collision
         reward += dynamic_hit * rw.dynamic_collision + agent_hit * rw.agent_collision
         reward -= rw.off_route_lambda * self._off_route(new_pos)
-        if cfg.trail_length:
-            reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
+        reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
         reached = active & (new_pos == self.goals)
         reward += reached * rw.goal
         reward = np.where(active, reward * rw.scale, 0.0).astype(np.float32)
@@ -269,6 +281,7 @@ class GridWorld:
 
         num_reached = int((self.status == REACHED).sum())
         terminated = num_reached > cfg.done_fraction * self.num_agents
+        terminated |= num_reached == self.num_agents  # also when done_fraction is 1.0
         truncated = not terminated and not (self.status == ACTIVE).any()
         self.episode_over = terminated or truncated
         self._update_path()
@@ -389,12 +402,13 @@ class GridWorld:
         remaining = self.oracle.dist[self.slots, self.hist[0]]
         progress = remaining / np.maximum(self.initial_distance, 1)
         time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
+        lags = cfg.trail_length
         return self.observer.build(
-            self.hist,
+            self.hist[: lags + 1],
             active,
             frozen_blocking,
             self.obstacles.pos,
-            self.obstacles.trail,
+            self.obstacles.trail[:lags],
             self._path,
             progress,
             time_left,

@@ -9,7 +9,8 @@ Cells outside the map read as static obstacles. Two encodings:
        steps ago (k = 1..L, L = `trail_length`, 0.75 / 0.5 / 0.25 for L = 3); the agent's own
        trail is left out
     2. dynamic obstacles, with the same fading trails
-    3. the guidance path: the next `guidance_length` cells of a shortest path to the goal (1.0)
+    3. the guidance path: a shortest path to the goal, the agent's own cell and the next
+       `guidance_length` cells (1.0)
     4. the sub-goal, 3 cells ahead on the guidance path (or the goal when closer) (1.0)
     vector (5,): sub-goal offset `(drow / 3, dcol / 3)`, its angle `atan2(drow, dcol) / pi`,
     remaining shortest-path distance over the initial one (clipped to 2), and the share of the

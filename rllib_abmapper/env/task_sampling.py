@@ -88,10 +88,10 @@ def sample_centre(
         bad = np.flatnonzero((goals == starts) | (components[goals] != components[starts]))
         if bad.size == 0:
             return starts, goals
-        unused = np.setdiff1d(grid_map.free_cells, goals)
-        if unused.size == 0:
-            break
-        goals[bad] = rng.choice(unused, size=bad.size, replace=unused.size < bad.size)
+        # Redraw the bad goals among the cells no good goal uses (their own included), so
+        # goals stay distinct even on a nearly full map.
+        pool = np.setdiff1d(grid_map.free_cells, np.delete(goals, bad))
+        goals[bad] = rng.choice(pool, size=bad.size, replace=False)
     raise ConfigError(
         f"env_config.num_agents: could not give {n} agents distinct reachable goals on map "
         f"{grid_map.name!r}"
