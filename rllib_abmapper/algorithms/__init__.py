@@ -1,0 +1,1 @@
+"""RLlib algorithms of the plugin."""

@@ -1,0 +1,126 @@
+"""`ABMapper`: the algorithm users name in a tuned YAML (`run: ABMapper`) or `Tuner("ABMapper")`.
+
+`ABMapperConfig` is a `PPOConfig` whose Python-object defaults live here: the team env, the single
+`team` policy and its mapping, the RLModule and the learner. YAMLs carry scalars only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ray.rllib.algorithms.ppo import PPO, PPOConfig
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.from_config import NotProvided
+
+from rllib_abmapper.algorithms.abmapper.abmapper_learner import ABMapperTorchLearner
+from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
+    ABMapperTorchRLModule,
+    parse_model_config,
+)
+from rllib_abmapper.callbacks import MAPFMetricsCallback
+from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.registration import ENV_NAMES
+
+#: The single RLlib agent and policy of the team env.
+TEAM_POLICY = "team"
+LOSSES = ("ppo", "actor_critic")
+ACTOR_WEIGHTS = ("advantage", "target")
+
+
+def map_to_team(agent_id: Any, *args: Any, **kwargs: Any) -> str:
+    """Policy mapping: every agent id of the team env runs the team policy."""
+    return TEAM_POLICY
+
+
+class ABMapperConfig(PPOConfig):
+    """Config of AB-Mapper (see `ABMapperTorchLearner` for the losses).
+
+    Example:
+        >>> config = ABMapperConfig().environment(env_config={"scenario": "tiny"})
+        >>> config.training(actor_lr=3e-4, critic_lr=1e-3, loss="ppo").loss
+        'ppo'
+    """
+
+    def __init__(self, algo_class: type | None = None):
+        super().__init__(algo_class=algo_class or ABMapper)
+        self.env = ENV_NAMES["team"]
+        self.multi_agent(policies={TEAM_POLICY}, policy_mapping_fn=map_to_team)
+        self.callbacks_class = MAPFMetricsCallback
+        # The paper's values; `lr` is unused (two optimizers).
+        self.actor_lr = 4e-5
+        self.critic_lr = 1e-4
+        self.tau = 0.001
+        self.loss = "ppo"
+        self.actor_weight = "advantage"
+        self.entropy_coeff = 0.01
+        self.use_kl_loss = False
+        self.vf_loss_coeff = 0.5
+        self.gamma = 0.99
+        self.lambda_ = 0.95
+        self.num_epochs = 4
+        self.train_batch_size_per_learner = 1024
+        self.minibatch_size = 256
+
+    @override(PPOConfig)
+    def training(
+        self,
+        *,
+        actor_lr: float = NotProvided,
+        critic_lr: float = NotProvided,
+        tau: float = NotProvided,
+        loss: str = NotProvided,
+        actor_weight: str = NotProvided,
+        **kwargs: Any,
+    ) -> ABMapperConfig:
+        """PPO's training settings plus the actor/critic learning rates, tau and the loss."""
+        super().training(**kwargs)
+        for name, value in (
+            ("actor_lr", actor_lr),
+            ("critic_lr", critic_lr),
+            ("tau", tau),
+            ("loss", loss),
+            ("actor_weight", actor_weight),
+        ):
+            if value is not NotProvided:
+                setattr(self, name, value)
+        return self
+
+    @override(PPOConfig)
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        return RLModuleSpec(module_class=ABMapperTorchRLModule)
+
+    @override(PPOConfig)
+    def get_default_learner_class(self) -> type:
+        return ABMapperTorchLearner
+
+    @override(PPOConfig)
+    def validate(self) -> None:
+        super().validate()
+        errors = []
+        if self.loss not in LOSSES:
+            errors.append(f"loss: {self.loss!r} is not one of {LOSSES}")
+        if self.actor_weight not in ACTOR_WEIGHTS:
+            errors.append(f"actor_weight: {self.actor_weight!r} is not one of {ACTOR_WEIGHTS}")
+        for name in ("actor_lr", "critic_lr"):
+            if not isinstance(getattr(self, name), int | float) or getattr(self, name) <= 0:
+                errors.append(f"{name}: must be a positive number, got {getattr(self, name)!r}")
+        if not 0.0 < self.tau <= 1.0:
+            errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
+        if errors:
+            raise ConfigError("ABMapper config: " + "; ".join(errors))
+        if self.env in ENV_NAMES.values():
+            env_cfg = make_env_config(self.env_config)
+            # The attention critic's z belongs to the scenario unless the user set it.
+            if "z_neighbours" not in self._model_config:
+                self._model_config = {**self._model_config, "z_neighbours": env_cfg.z_neighbours}
+        parse_model_config(self._model_config)
+
+
+class ABMapper(PPO):
+    """AB-Mapper: BicNet actor, nearest-z attention critic, per-agent losses (RLlib new stack)."""
+
+    @classmethod
+    @override(PPO)
+    def get_default_config(cls) -> ABMapperConfig:
+        return ABMapperConfig()

@@ -1,0 +1,179 @@
+"""The learner of AB-Mapper: per-agent losses on the team batch, two optimizers, a target critic.
+
+Two losses on the same networks (`loss` in `ABMapperConfig.training`):
+
+* `ppo`: per-agent PPO-clip on per-agent GAE advantages from `V_j = sum_a pi(a|o_j) Q_j(a)`, and
+  the critic regressed onto the GAE returns at the taken action.
+* `actor_critic` (the paper): critic `(Q_j(o, a_j) - y)^2` with `y = r + gamma Q_target(o', a')`,
+  actor `-log pi(a_j | o_j) * w` with `w = y` (`actor_weight: target`, as written in the paper)
+  or `w = Q_j(a_j) - sum_a pi(a|o_j) Q_j(a)` (`actor_weight: advantage`, baseline-subtracted).
+
+Every term is averaged over the agents acting at that step (`pa_mask`). The actor and the critic
+have their own Adam optimizers and learning rates (`actor_lr`, `critic_lr`); the target critic
+follows the critic by a soft update with `tau` after every gradient step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+from ray.rllib.connectors.learner import GeneralAdvantageEstimation
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.apis import TargetNetworkAPI
+from ray.rllib.utils.annotations import override
+from torch.nn import functional as F
+
+from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
+    PA_ADVANTAGES,
+    PA_MASK,
+    PA_TD_TARGETS,
+    PA_VALUE_TARGETS,
+    PerAgentTargets,
+)
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of `x` over the True entries of `mask` (0 when there are none)."""
+    return (x * mask).sum() / mask.sum().clamp(min=1)
+
+
+def abmapper_losses(
+    logits: torch.Tensor,
+    old_logits: torch.Tensor,
+    q: torch.Tensor,
+    actions: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    mask: torch.Tensor,
+    *,
+    loss: str,
+    actor_weight: str,
+    clip_param: float,
+) -> dict[str, torch.Tensor]:
+    """The loss terms of one minibatch, all `(B, N)`-masked means.
+
+    Args:
+        logits: `(B, N, A)` current actor logits.
+        old_logits: `(B, N, A)` logits the actions were sampled with.
+        q: `(B, N, A)` current critic Q-values.
+        actions: `(B, N)` taken actions.
+        batch: holds `pa_advantages`, `pa_value_targets`, `pa_td_targets` `(B, N)`.
+        mask: `(B, N)` bool, agents acting at that step.
+        loss: `ppo` or `actor_critic`.
+        actor_weight: for `actor_critic`, `target` or `advantage`.
+        clip_param: PPO's clip range.
+
+    Returns:
+        `policy_loss`, `critic_loss`, `entropy`, plus diagnostics.
+    """
+    a = actions.long().unsqueeze(-1)
+    logp_all = F.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, a).squeeze(-1)
+    probs = logp_all.exp()
+    entropy = -(probs * logp_all).sum(-1)
+    q_taken = q.gather(-1, a).squeeze(-1)
+    out: dict[str, torch.Tensor] = {"entropy": masked_mean(entropy, mask)}
+    if loss == "ppo":
+        old_logp = F.log_softmax(old_logits, dim=-1).gather(-1, a).squeeze(-1)
+        ratio = torch.exp(logp - old_logp)
+        adv = batch[PA_ADVANTAGES]
+        surrogate = torch.min(adv * ratio, adv * ratio.clamp(1 - clip_param, 1 + clip_param))
+        out["policy_loss"] = -masked_mean(surrogate, mask)
+        out["critic_loss"] = masked_mean((q_taken - batch[PA_VALUE_TARGETS]) ** 2, mask)
+        out["mean_ratio"] = masked_mean(ratio.detach(), mask)
+    elif loss == "actor_critic":
+        y = batch[PA_TD_TARGETS]
+        if actor_weight == "target":
+            weight = y
+        else:
+            weight = (q_taken - (probs * q).sum(-1)).detach()
+        out["policy_loss"] = -masked_mean(logp * weight, mask)
+        out["critic_loss"] = masked_mean((q_taken - y) ** 2, mask)
+        out["mean_actor_weight"] = masked_mean(weight.detach(), mask)
+    else:
+        raise ValueError(f"loss must be 'ppo' or 'actor_critic', got {loss!r}")
+    return out
+
+
+class ABMapperTorchLearner(PPOTorchLearner):
+    """PPO's learner with per-agent targets, per-agent losses, two optimizers and a target net."""
+
+    @override(PPOTorchLearner)
+    def build(self) -> None:
+        super().build()
+        for module_id in self.module.keys():
+            module = self.module[module_id].unwrapped()
+            if isinstance(module, TargetNetworkAPI):
+                module.make_target_networks()
+        if self._learner_connector is not None:
+            # RLlib's GAE has one value per row; ours one per agent of the row.
+            self._learner_connector.remove(GeneralAdvantageEstimation)
+            self._learner_connector.append(
+                PerAgentTargets(gamma=self.config.gamma, lambda_=self.config.lambda_)
+            )
+
+    @override(PPOTorchLearner)
+    def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
+        module = self.module[module_id].unwrapped()
+        if not isinstance(module, ABMapperTorchRLModule):
+            return super().configure_optimizers_for_module(module_id, config)
+        for name, params, lr in (
+            ("actor", module.actor_parameters(), config.actor_lr),
+            ("critic", module.critic_parameters(), config.critic_lr),
+        ):
+            self.register_optimizer(
+                module_id=module_id,
+                optimizer_name=name,
+                optimizer=torch.optim.Adam(params),
+                params=params,
+                lr_or_lr_schedule=lr,
+            )
+        return None
+
+    @override(PPOTorchLearner)
+    def compute_loss_for_module(
+        self, *, module_id: str, config: Any, batch: dict[str, Any], fwd_out: dict[str, Any]
+    ) -> torch.Tensor:
+        module = self.module[module_id].unwrapped()
+        n, a = module.num_agents, module.num_actions
+        logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
+        old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
+        actions = batch[Columns.ACTIONS]
+        q = module.q_values(batch[Columns.OBS], actions)
+        mask = batch[PA_MASK]
+        if Columns.LOSS_MASK in batch:
+            mask = mask & batch[Columns.LOSS_MASK].unsqueeze(-1)
+        terms = abmapper_losses(
+            logits, old_logits, q, actions, batch, mask,
+            loss=config.loss, actor_weight=config.actor_weight, clip_param=config.clip_param,
+        )
+        entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
+        total = (
+            terms["policy_loss"]
+            + config.vf_loss_coeff * terms["critic_loss"]
+            - entropy_coeff * terms["entropy"]
+        )
+        self.metrics.log_dict(
+            {
+                **{k: v.detach() for k, v in terms.items()},
+                "active_agent_fraction": mask.float().mean(),
+            },
+            key=module_id,
+            window=1,
+        )
+        return total
+
+    @override(PPOTorchLearner)
+    def apply_gradients(self, gradients_dict: dict) -> None:
+        super().apply_gradients(gradients_dict)
+        # One soft target update per gradient step, as the paper does per update.
+        for module_id in self.module.keys():
+            module = self.module[module_id].unwrapped()
+            if isinstance(module, TargetNetworkAPI):
+                tau = self.config.get_config_for_module(module_id).tau
+                with torch.no_grad():
+                    for main, target in module.get_target_network_pairs():
+                        for p, tp in zip(main.parameters(), target.parameters(), strict=True):
+                            tp.mul_(1.0 - tau).add_(p, alpha=tau)

@@ -1,0 +1,211 @@
+"""The AB-Mapper RLModule: a BicNet actor and a nearest-z attention Q-critic for a team of agents.
+
+Input is the team env's `Dict` observation: `grid (B, N, C, V, V)`, `vector (B, N, D)`,
+`positions (B, N, 2)`, `alive (B, N)`. Actor: shared encoder per agent -> BicNet across the live
+agents -> per-agent logits, flattened to `(B, N * A)` for RLlib. Critic (Learner only):
+`Q_j(o, a)` for all of j's actions from its own encoding and the z nearest agents' state-action
+encodings; `V_j = sum_a pi(a | o) Q_j(a)`. EnvRunner copies are built `inference_only` and
+carry no critic.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.utils import make_target_network
+from ray.rllib.core.rl_module.apis import InferenceOnlyAPI, TargetNetworkAPI, ValueFunctionAPI
+from ray.rllib.core.rl_module.torch import TorchRLModule
+from ray.rllib.utils.annotations import override
+from torch import nn
+
+from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAttentionCritic
+from rllib_abmapper.models.bicnet import BicNet
+from rllib_abmapper.models.encoders import ObservationEncoder
+
+#: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
+Q_VALUES = "q_values"
+
+
+class ABMapperModelConfig(BaseModel):
+    """`model_config` of the module (the `rl_module.model_config` of a tuned YAML).
+
+    Attributes:
+        encoder: actor encoder, `light` or `paper` (`models.encoders`).
+        critic_encoder: critic encoder, `light` or `paper` (its own weights).
+        hidden: per-agent feature size (64 in the paper).
+        communication: `bigru`, `bilstm` or `none` (no BicNet: an ablation).
+        rnn_hidden: BicNet hidden size per direction.
+        agent_order: BicNet sequence order, `index` (paper) or `spatial` (Hilbert curve).
+        critic: `attention` (nearest-z, AB-Mapper) or `independent` (own encoding only).
+        z_neighbours: neighbours each agent attends to (filled from the scenario if unset).
+        attention_heads: attention heads (4 in the reference code).
+        attention_dim: key/query/value size over all heads.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    encoder: str = Field("light", pattern="^(light|paper)$")
+    critic_encoder: str = Field("light", pattern="^(light|paper)$")
+    hidden: int = Field(64, ge=8)
+    communication: str = Field("bigru", pattern="^(bigru|bilstm|none)$")
+    rnn_hidden: int = Field(32, ge=4)
+    agent_order: str = Field("index", pattern="^(index|spatial)$")
+    critic: str = Field("attention", pattern="^(attention|independent)$")
+    z_neighbours: int = Field(3, ge=1)
+    attention_heads: int = Field(4, ge=1)
+    attention_dim: int = Field(64, ge=4)
+
+
+def parse_model_config(raw: dict[str, Any] | None) -> ABMapperModelConfig:
+    """Validates a `model_config` dict; ConfigError names the bad keys and the allowed ones."""
+    # RLlib fills a module's model_config with its own catalog defaults; keep only ours.
+    ours = {k: v for k, v in (raw or {}).items() if not k.startswith("_")}
+    unknown = set(ours) - set(ABMapperModelConfig.model_fields)
+    known_rllib = _rllib_model_keys()
+    unknown -= known_rllib
+    if unknown:
+        allowed = ", ".join(sorted(ABMapperModelConfig.model_fields))
+        raise ConfigError(f"model_config: unknown keys {sorted(unknown)}; allowed: {allowed}")
+    try:
+        return ABMapperModelConfig.model_validate(
+            {k: v for k, v in ours.items() if k in ABMapperModelConfig.model_fields}
+        )
+    except ValidationError as err:
+        msgs = "; ".join(
+            f"model_config.{'.'.join(map(str, e['loc']))}: {e['msg']} (got {e.get('input')!r})"
+            for e in err.errors()
+        )
+        raise ConfigError(msgs) from None
+
+
+def _rllib_model_keys() -> set[str]:
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
+    return set(DefaultModelConfig.__dataclass_fields__)
+
+
+class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, InferenceOnlyAPI):
+    """BicNet actor + nearest-z attention critic over the agents of a team (module docstring)."""
+
+    @override(TorchRLModule)
+    def setup(self) -> None:
+        cfg = self.abm_config = parse_model_config(self.model_config)
+        spaces = self.observation_space
+        n, c, v, _ = spaces["grid"].shape
+        d = spaces["vector"].shape[-1]
+        self.num_agents = n
+        self.num_actions = int(self.action_space.nvec[0])
+        self.actor_encoder = ObservationEncoder(cfg.encoder, c, v, d, cfg.hidden)
+        self.bicnet = BicNet(cfg.hidden, cfg.rnn_hidden, cfg.communication, cfg.agent_order)
+        self.pi = nn.Sequential(
+            nn.Linear(cfg.hidden + self.bicnet.out_dim, cfg.hidden),
+            nn.ReLU(),
+            nn.Linear(cfg.hidden, self.num_actions),
+        )
+        self._dist_cls = team_categorical(self.num_actions)
+        if self.inference_only:
+            return
+        self.critic_encoder = ObservationEncoder(cfg.critic_encoder, c, v, d, cfg.hidden)
+        if cfg.critic == "attention":
+            self.critic: nn.Module = NearestAttentionCritic(
+                cfg.hidden, self.num_actions, cfg.z_neighbours, cfg.attention_heads,
+                cfg.attention_dim,
+            )
+        else:
+            self.critic = IndependentCritic(cfg.hidden, self.num_actions)
+
+    # -- actor -------------------------------------------------------------------------------
+
+    @staticmethod
+    def unpack(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """`(grid, vector, positions, alive)` of a team observation; `alive` as bool."""
+        return obs["grid"], obs["vector"], obs["positions"], obs["alive"] > 0.5
+
+    def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """`(B, N, A)` logits, coupled across the live agents by BicNet."""
+        grid, vector, positions, alive = self.unpack(obs)
+        features = self.actor_encoder.encode_agents(grid, vector)  # (B, N, H)
+        messages = self.bicnet(features, alive, positions)  # (B, N, 2 * rnn_hidden)
+        return self.pi(torch.cat([features, messages], dim=-1))
+
+    @override(TorchRLModule)
+    def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
+        logits = self.actor_logits(batch[Columns.OBS])
+        return {Columns.ACTION_DIST_INPUTS: logits.reshape(logits.shape[0], -1)}
+
+    # -- critic ------------------------------------------------------------------------------
+
+    def q_values(
+        self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
+    ) -> torch.Tensor:
+        """`(B, N, A)` Q-values of each agent's actions given the others' taken `actions`."""
+        grid, vector, positions, alive = self.unpack(obs)
+        encoder = self._target_critic_encoder if target else self.critic_encoder
+        critic = self._target_critic if target else self.critic
+        features = encoder.encode_agents(grid, vector)
+        q, _ = critic(features, actions, positions, alive)
+        return q
+
+    @override(ValueFunctionAPI)
+    def compute_values(
+        self, batch: dict[str, Any], embeddings: Any = None
+    ) -> torch.Tensor:
+        """`(B, N)` per-agent state values `sum_a pi(a | o_j) Q_j(a)`."""
+        del embeddings
+        obs = batch[Columns.OBS]
+        q = self.q_values(obs, batch[Columns.ACTIONS])
+        probs = torch.softmax(self.actor_logits(obs), dim=-1)
+        return (probs * q).sum(-1)
+
+    # -- target critic -----------------------------------------------------------------------
+
+    @override(TargetNetworkAPI)
+    def make_target_networks(self) -> None:
+        self._target_critic_encoder = make_target_network(self.critic_encoder)
+        self._target_critic = make_target_network(self.critic)
+
+    @override(TargetNetworkAPI)
+    def get_target_network_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        return [
+            (self.critic_encoder, self._target_critic_encoder),
+            (self.critic, self._target_critic),
+        ]
+
+    @override(TargetNetworkAPI)
+    def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
+        return {Q_VALUES: self.q_values(batch[Columns.OBS], batch[Columns.ACTIONS], target=True)}
+
+    # -- RLlib plumbing ----------------------------------------------------------------------
+
+    @override(InferenceOnlyAPI)
+    def get_non_inference_attributes(self) -> list[str]:
+        return ["critic_encoder", "critic", "_target_critic_encoder", "_target_critic"]
+
+    @override(TorchRLModule)
+    def get_inference_action_dist_cls(self) -> type:
+        return self._dist_cls
+
+    @override(TorchRLModule)
+    def get_exploration_action_dist_cls(self) -> type:
+        return self._dist_cls
+
+    @override(TorchRLModule)
+    def get_train_action_dist_cls(self) -> type:
+        return self._dist_cls
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained with the actor learning rate."""
+        return [
+            *self.actor_encoder.parameters(),
+            *self.bicnet.parameters(),
+            *self.pi.parameters(),
+        ]
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained with the critic learning rate."""
+        return [*self.critic_encoder.parameters(), *self.critic.parameters()]

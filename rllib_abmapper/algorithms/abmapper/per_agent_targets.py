@@ -1,0 +1,155 @@
+"""Per-agent advantages and targets for the team agent, from per-agent rewards in the infos.
+
+RLlib carries one scalar reward per env step and its GAE one value per row; a team row holds N
+agents with their own rewards, terminations and values. The team env puts `agent_rewards` and
+`agent_dones` (`(N,)` each) into `infos["team"]`; this learner connector replaces RLlib's
+`GeneralAdvantageEstimation` and writes, per row and agent:
+
+* `pa_advantages`, `pa_value_targets`: per-agent GAE(lambda) on `V_j = sum_a pi Q_j(a)` (PPO loss);
+* `pa_td_targets`: `y = r + gamma Q_target(o', a')` with the target critic and the next actions
+  taken (the paper's actor-critic loss);
+* `pa_mask`: the agent was acting at that step (finished agents and RLlib's artificial last
+  step of each episode chunk are masked out of every loss).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.core.columns import Columns
+
+from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import Q_VALUES, ABMapperTorchRLModule
+
+PA_ADVANTAGES = "pa_advantages"
+PA_VALUE_TARGETS = "pa_value_targets"
+PA_TD_TARGETS = "pa_td_targets"
+PA_MASK = "pa_mask"
+
+
+def per_agent_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    terminal: np.ndarray,
+    gamma: float,
+    lambda_: float,
+) -> np.ndarray:
+    """GAE(lambda) advantages per agent over one episode chunk.
+
+    Args:
+        rewards: `(L, N)` reward of the transition from step t (the last row is RLlib's
+            artificial bootstrap step and is ignored).
+        values: `(L, N)` value estimates of the observations at step t; row L - 1 bootstraps.
+        terminal: `(L, N)` bool, the agent's episode ended with the transition from t.
+        gamma: discount.
+        lambda_: GAE lambda.
+
+    Returns:
+        `(L, N)` advantages (row L - 1 is zero).
+    """
+    adv = np.zeros_like(values)
+    running = np.zeros(values.shape[1], dtype=values.dtype)
+    for t in range(values.shape[0] - 2, -1, -1):
+        keep = 1.0 - terminal[t]
+        delta = rewards[t] + gamma * keep * values[t + 1] - values[t]
+        running = delta + gamma * lambda_ * keep * running
+        adv[t] = running
+    return adv
+
+
+class PerAgentTargets(ConnectorV2):
+    """Learner connector writing the per-agent columns above for every ABMapper module."""
+
+    def __init__(
+        self,
+        input_observation_space: Any = None,
+        input_action_space: Any = None,
+        *,
+        gamma: float,
+        lambda_: float,
+        **kwargs: Any,
+    ):
+        super().__init__(input_observation_space, input_action_space, **kwargs)
+        self.gamma, self.lambda_ = gamma, lambda_
+
+    def __call__(self, *, rl_module: Any, episodes: list, batch: dict, **kwargs: Any) -> dict:
+        sa_episodes = list(self.single_agent_episode_iterator(episodes, agents_that_stepped_only=False))
+        for module_id, module_batch in batch.items():
+            module = rl_module[module_id].unwrapped()
+            if not isinstance(module, ABMapperTorchRLModule):
+                continue
+            eps = [e for e in sa_episodes if e.module_id in (None, module_id)]
+            with torch.no_grad():
+                values = module.compute_values(module_batch).cpu().numpy()  # (rows, N)
+                q_next = module.forward_target(module_batch)[Q_VALUES]  # (rows, N, A)
+                actions = module_batch[Columns.ACTIONS].long()
+                q_taken = q_next.gather(-1, actions.unsqueeze(-1)).squeeze(-1).cpu().numpy()
+            ended = module_batch[Columns.TERMINATEDS].cpu().numpy().astype(bool)  # (rows,)
+            out = {k: [] for k in (PA_ADVANTAGES, PA_VALUE_TARGETS, PA_TD_TARGETS, PA_MASK)}
+            start = 0
+            n = values.shape[1]
+            for ep in eps:
+                length = len(ep)  # includes the artificial bootstrap step
+                rewards, done_before, terminal = _episode_arrays(
+                    ep, length, n, bool(ended[start : start + length].any())
+                )
+                vals = values[start : start + length]
+                adv = per_agent_gae(rewards, vals, terminal, self.gamma, self.lambda_)
+                q_ep = q_taken[start : start + length]
+                td = np.zeros_like(q_ep)
+                td[:-1] = rewards[:-1] + self.gamma * (1.0 - terminal[:-1]) * q_ep[1:]
+                mask = ~done_before
+                mask[-1] = False
+                out[PA_ADVANTAGES].append(adv)
+                out[PA_VALUE_TARGETS].append(adv + vals)
+                out[PA_TD_TARGETS].append(td)
+                out[PA_MASK].append(mask)
+                start += length
+            cols = {k: np.concatenate(v) for k, v in out.items()}
+            m = cols[PA_MASK]
+            if m.any():  # normalized over the acting agents of the batch, as RLlib's GAE does
+                a = cols[PA_ADVANTAGES]
+                cols[PA_ADVANTAGES] = (a - a[m].mean()) / max(1e-4, float(a[m].std()))
+            device = values_device(module)
+            for key, arr in cols.items():
+                module_batch[key] = torch.as_tensor(
+                    arr if arr.dtype == bool else arr.astype(np.float32), device=device
+                )
+        return batch
+
+
+def values_device(module: torch.nn.Module) -> torch.device:
+    """The device of a module's parameters."""
+    return next(module.parameters()).device
+
+
+def _episode_arrays(
+    ep: Any, length: int, n: int, terminated: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(rewards, done_before, terminal)`, each `(length, N)`, of one single-agent episode chunk.
+
+    The transition from step t has its reward and done flags in the info of step t + 1; the
+    artificial last step has none. An episode the env terminated (more than `done_fraction` of
+    the agents arrived) ends for every agent still acting, so they are terminal at the last real
+    step; at a mere chunk boundary they bootstrap from the artificial step instead.
+    """
+    infos = ep.get_infos()  # length + 1 infos: the reset/previous one and one per step
+    zeros_f = np.zeros(n, dtype=np.float32)
+    zeros_b = np.zeros(n, dtype=bool)
+
+    def field(info: Any, key: str, default: np.ndarray) -> np.ndarray:
+        return np.asarray(info.get(key, default)) if isinstance(info, dict) else default
+
+    dones = np.stack([field(infos[t], "agent_dones", zeros_b) for t in range(length)])
+    rewards = np.stack(
+        [field(infos[t + 1], "agent_rewards", zeros_f) if t + 1 < len(infos) else zeros_f
+         for t in range(length)]
+    ).astype(np.float32)
+    dones_after = np.concatenate([dones[1:], dones[-1:]], axis=0)
+    terminal = dones_after & ~dones
+    if terminated and length >= 2:
+        terminal[length - 2] = ~dones[length - 2]
+    rewards[-1] = 0.0
+    return rewards, dones, terminal

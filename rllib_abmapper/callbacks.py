@@ -1,0 +1,51 @@
+"""RLlib callbacks: the MAPF metrics of every finished episode, and one torch thread per process.
+
+The team and per-agent envs put `GridWorld.metrics()` into the last step's infos
+(`episode_metrics`). Logged per EnvRunner with a window of 100 episodes (the paper's "success
+rate over the last 100 episodes"), they reach results as `env_runners/success_rate`,
+`env_runners/collision_rate`, `env_runners/extra_time`, ... and Tune's CSV/TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from ray.rllib.callbacks.callbacks import RLlibCallback
+
+#: Episode metrics logged to RLlib's results.
+LOGGED_METRICS = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
+WINDOW = 100
+
+
+def _last_episode_metrics(episode: Any) -> dict[str, float] | None:
+    infos = episode.get_infos(-1)
+    if not isinstance(infos, dict):
+        return None
+    if "episode_metrics" in infos:  # single-agent style
+        return infos["episode_metrics"]
+    for info in infos.values():  # multi-agent: {agent_id: info}
+        if isinstance(info, dict) and "episode_metrics" in info:
+            return info["episode_metrics"]
+    return None
+
+
+class MAPFMetricsCallback(RLlibCallback):
+    """Logs the episode metrics of the envs and keeps torch on one thread per process."""
+
+    def on_algorithm_init(self, *, algorithm: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
+        # Two torch threads on two shared cores made a small CNN ~70x slower (brief, notes).
+        torch.set_num_threads(1)
+
+    def on_environment_created(self, *, env_runner: Any, **kwargs: Any) -> None:
+        torch.set_num_threads(1)
+
+    def on_episode_end(self, *, episode: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
+        metrics = _last_episode_metrics(episode)
+        if not metrics or metrics_logger is None:
+            return
+        for key in LOGGED_METRICS:
+            value = metrics.get(key)
+            if value is not None and math.isfinite(value):
+                metrics_logger.log_value(key, float(value), window=WINDOW)

@@ -1,0 +1,1 @@
+"""Plain torch building blocks of the learned policies (no RLlib imports)."""
