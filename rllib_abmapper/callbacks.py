@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.utils.annotations import override
 
 #: Episode metrics logged to RLlib's results.
 LOGGED_METRICS = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
@@ -34,13 +35,18 @@ def _last_episode_metrics(episode: Any) -> dict[str, float] | None:
 class MAPFMetricsCallback(RLlibCallback):
     """Logs the episode metrics of the envs and keeps torch on one thread per process."""
 
-    def on_algorithm_init(self, *, algorithm: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
+    @override(RLlibCallback)
+    def on_algorithm_init(
+        self, *, algorithm: Any, metrics_logger: Any = None, **kwargs: Any
+    ) -> None:
         # Two torch threads on two shared cores made a small CNN ~70x slower (brief, notes).
         torch.set_num_threads(1)
 
+    @override(RLlibCallback)
     def on_environment_created(self, *, env_runner: Any, **kwargs: Any) -> None:
         torch.set_num_threads(1)
 
+    @override(RLlibCallback)
     def on_episode_end(self, *, episode: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
         metrics = _last_episode_metrics(episode)
         if not metrics or metrics_logger is None:

@@ -92,6 +92,16 @@ def _per_copy_seed(config: EnvConfigLike) -> EnvConfigLike:
     return {**config, "seed": int(mixed.generate_state(1)[0])}
 
 
+def team_observation(world: GridWorld, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
+    """The team form of a world's observations (the `TeamMAPFEnv` observation space)."""
+    return {
+        "grid": grid,
+        "vector": vector,
+        "positions": world.positions.astype(np.float32),
+        "alive": (world.status == ACTIVE).astype(np.float32),
+    }
+
+
 class _MAPFEnvBase(MultiAgentEnv):
     """What both front-ends share: the core world and the reset-before-step guard."""
 
@@ -242,12 +252,7 @@ class TeamMAPFEnv(_MAPFEnvBase):
         )
 
     def _obs(self, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
-        return {
-            "grid": grid,
-            "vector": vector,
-            "positions": self.world.positions.astype(np.float32),
-            "alive": (self.world.status == ACTIVE).astype(np.float32),
-        }
+        return team_observation(self.world, grid, vector)
 
 
 class PerAgentMAPFEnv(_MAPFEnvBase):

@@ -403,7 +403,7 @@ class GridWorld:
         progress = remaining / np.maximum(self.initial_distance, 1)
         time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
         lags = cfg.trail_length
-        return self.observer.build(
+        self.last_observation = self.observer.build(
             self.hist[: lags + 1],
             active,
             frozen_blocking,
@@ -413,3 +413,4 @@ class GridWorld:
             progress,
             time_left,
         )
+        return self.last_observation

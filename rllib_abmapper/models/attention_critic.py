@@ -31,7 +31,7 @@ def nearest_neighbours(
         `(index, valid)`: `(B, N, k)` int64 neighbour ids and bool validity (False where fewer
         than k live others exist), `k = min(z, N - 1)`.
     """
-    b, n, _ = positions.shape
+    n = positions.shape[1]
     k = max(0, min(z, n - 1))
     dist = torch.cdist(positions.float(), positions.float())  # (B, N, N)
     blocked = ~alive.unsqueeze(1) | torch.eye(n, dtype=torch.bool, device=alive.device)

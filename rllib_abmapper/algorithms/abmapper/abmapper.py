@@ -102,9 +102,11 @@ class ABMapperConfig(PPOConfig):
             errors.append(f"loss: {self.loss!r} is not one of {LOSSES}")
         if self.actor_weight not in ACTOR_WEIGHTS:
             errors.append(f"actor_weight: {self.actor_weight!r} is not one of {ACTOR_WEIGHTS}")
-        for name in ("actor_lr", "critic_lr"):
-            if not isinstance(getattr(self, name), int | float) or getattr(self, name) <= 0:
-                errors.append(f"{name}: must be a positive number, got {getattr(self, name)!r}")
+        errors.extend(
+            f"{name}: must be a positive number, got {getattr(self, name)!r}"
+            for name in ("actor_lr", "critic_lr")
+            if not isinstance(getattr(self, name), int | float) or getattr(self, name) <= 0
+        )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
         if errors:

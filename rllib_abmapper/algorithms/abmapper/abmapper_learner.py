@@ -35,6 +35,14 @@ from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
 )
 
 
+def soft_update(pairs: list[tuple[torch.nn.Module, torch.nn.Module]], tau: float) -> None:
+    """`target <- (1 - tau) * target + tau * main` for every (main, target) pair, in place."""
+    with torch.no_grad():
+        for main, target in pairs:
+            for p, tp in zip(main.parameters(), target.parameters(), strict=True):
+                tp.mul_(1.0 - tau).add_(p, alpha=tau)
+
+
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of `x` over the True entries of `mask` (0 when there are none)."""
     return (x * mask).sum() / mask.sum().clamp(min=1)
@@ -103,7 +111,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
-        for module_id in self.module.keys():
+        for module_id in self.module:
             module = self.module[module_id].unwrapped()
             if isinstance(module, TargetNetworkAPI):
                 module.make_target_networks()
@@ -146,8 +154,15 @@ class ABMapperTorchLearner(PPOTorchLearner):
         if Columns.LOSS_MASK in batch:
             mask = mask & batch[Columns.LOSS_MASK].unsqueeze(-1)
         terms = abmapper_losses(
-            logits, old_logits, q, actions, batch, mask,
-            loss=config.loss, actor_weight=config.actor_weight, clip_param=config.clip_param,
+            logits,
+            old_logits,
+            q,
+            actions,
+            batch,
+            mask,
+            loss=config.loss,
+            actor_weight=config.actor_weight,
+            clip_param=config.clip_param,
         )
         entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
         total = (
@@ -169,11 +184,8 @@ class ABMapperTorchLearner(PPOTorchLearner):
     def apply_gradients(self, gradients_dict: dict) -> None:
         super().apply_gradients(gradients_dict)
         # One soft target update per gradient step, as the paper does per update.
-        for module_id in self.module.keys():
+        for module_id in self.module:
             module = self.module[module_id].unwrapped()
             if isinstance(module, TargetNetworkAPI):
                 tau = self.config.get_config_for_module(module_id).tau
-                with torch.no_grad():
-                    for main, target in module.get_target_network_pairs():
-                        for p, tp in zip(main.parameters(), target.parameters(), strict=True):
-                            tp.mul_(1.0 - tau).add_(p, alpha=tau)
+                soft_update(module.get_target_network_pairs(), tau)

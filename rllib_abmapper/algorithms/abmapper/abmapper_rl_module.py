@@ -113,7 +113,10 @@ class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, I
         self.critic_encoder = ObservationEncoder(cfg.critic_encoder, c, v, d, cfg.hidden)
         if cfg.critic == "attention":
             self.critic: nn.Module = NearestAttentionCritic(
-                cfg.hidden, self.num_actions, cfg.z_neighbours, cfg.attention_heads,
+                cfg.hidden,
+                self.num_actions,
+                cfg.z_neighbours,
+                cfg.attention_heads,
                 cfg.attention_dim,
             )
         else:
@@ -152,9 +155,7 @@ class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, I
         return q
 
     @override(ValueFunctionAPI)
-    def compute_values(
-        self, batch: dict[str, Any], embeddings: Any = None
-    ) -> torch.Tensor:
+    def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         """`(B, N)` per-agent state values `sum_a pi(a | o_j) Q_j(a)`."""
         del embeddings
         obs = batch[Columns.OBS]

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns
+from ray.rllib.utils.annotations import override
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import Q_VALUES, ABMapperTorchRLModule
 
@@ -74,8 +75,11 @@ class PerAgentTargets(ConnectorV2):
         super().__init__(input_observation_space, input_action_space, **kwargs)
         self.gamma, self.lambda_ = gamma, lambda_
 
+    @override(ConnectorV2)
     def __call__(self, *, rl_module: Any, episodes: list, batch: dict, **kwargs: Any) -> dict:
-        sa_episodes = list(self.single_agent_episode_iterator(episodes, agents_that_stepped_only=False))
+        sa_episodes = list(
+            self.single_agent_episode_iterator(episodes, agents_that_stepped_only=False)
+        )
         for module_id, module_batch in batch.items():
             module = rl_module[module_id].unwrapped()
             if not isinstance(module, ABMapperTorchRLModule):
@@ -144,8 +148,10 @@ def _episode_arrays(
 
     dones = np.stack([field(infos[t], "agent_dones", zeros_b) for t in range(length)])
     rewards = np.stack(
-        [field(infos[t + 1], "agent_rewards", zeros_f) if t + 1 < len(infos) else zeros_f
-         for t in range(length)]
+        [
+            field(infos[t + 1], "agent_rewards", zeros_f) if t + 1 < len(infos) else zeros_f
+            for t in range(length)
+        ]
     ).astype(np.float32)
     dones_after = np.concatenate([dones[1:], dones[-1:]], axis=0)
     terminal = dones_after & ~dones

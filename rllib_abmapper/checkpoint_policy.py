@@ -1,0 +1,83 @@
+"""A trained team RLModule as a `Policy` of the evaluation loop (no Ray needed).
+
+`abmapper evaluate CHECKPOINT` loads only the RLModule of a checkpoint written by `abmapper train`
+(or `algo.save()`), and steps the core world with it, so learned and classical policies run the
+same episodes. Loading an RLlib checkpoint unpickles its class spec: load checkpoints you or your
+colleagues wrote, as with any RLlib checkpoint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.multi_agent_envs import team_observation
+
+MODULE_ID = "team"
+
+
+def find_module_dir(path: str | Path, module_id: str = MODULE_ID) -> Path:
+    """The RLModule folder inside a checkpoint, a Tune trial folder or an experiment folder.
+
+    With several checkpoints under `path`, the most recent one (by name, then time) is used.
+    """
+    root = Path(path).expanduser()
+    if not root.exists():
+        raise ConfigError(f"checkpoint: {root} does not exist")
+    direct = root / "learner_group" / "learner" / "rl_module" / module_id
+    if direct.is_dir():
+        return direct
+    found = sorted(
+        root.glob(f"**/learner_group/learner/rl_module/{module_id}"),
+        key=lambda p: (p.stat().st_mtime, str(p)),
+    )
+    if not found:
+        raise ConfigError(
+            f"checkpoint: no RLModule {module_id!r} under {root} (expected "
+            f"learner_group/learner/rl_module/{module_id} inside a checkpoint folder)"
+        )
+    return found[-1]
+
+
+class CheckpointPolicy:
+    """Acts with the actor of a trained ABMapper module.
+
+    Args:
+        path: a checkpoint, trial or experiment folder.
+        greedy: take each agent's most likely action (True) or sample from the policy (False).
+        seed: seed of the sampling generator.
+    """
+
+    def __init__(self, path: str | Path, greedy: bool = False, seed: int = 0):
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        torch.set_num_threads(1)
+        self.module_dir = find_module_dir(path)
+        self.module = RLModule.from_checkpoint(str(self.module_dir))
+        self.module.eval()
+        self.greedy = greedy
+        self.generator = torch.Generator().manual_seed(seed)
+        space = self.module.observation_space["grid"]
+        self.expected = tuple(space.shape)
+
+    def act(self, world: GridWorld) -> np.ndarray:
+        """`(N,)` actions for the world's last observation."""
+        grid, vector = world.last_observation
+        if tuple(grid.shape) != self.expected:
+            raise ConfigError(
+                f"checkpoint: the module was trained on observations of shape {self.expected} "
+                f"(agents, channels, view, view); this scenario gives {tuple(grid.shape)}"
+            )
+        obs = {
+            k: torch.from_numpy(v)[None] for k, v in team_observation(world, grid, vector).items()
+        }
+        with torch.no_grad():
+            logits = self.module.actor_logits(obs)[0]  # (N, A)
+        if self.greedy:
+            return logits.argmax(-1).numpy()
+        probs = torch.softmax(logits, dim=-1)
+        return torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()

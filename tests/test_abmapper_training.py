@@ -1,0 +1,103 @@
+"""AB-Mapper through real RLlib: EnvRunners, Learner, connectors; and a learning test."""
+
+import pytest
+import ray
+import torch
+
+import rllib_abmapper
+from rllib_abmapper.algorithms.abmapper import ABMapperConfig
+from rllib_abmapper.env.config import ConfigError
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    torch.set_num_threads(1)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    rllib_abmapper.register()
+    yield
+    ray.shutdown()
+
+
+def tiny_config(seed=1):
+    return (
+        ABMapperConfig()
+        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=4)
+        .training(
+            actor_lr=3e-4,
+            critic_lr=1e-3,
+            train_batch_size_per_learner=1024,
+            minibatch_size=256,
+            num_epochs=4,
+        )
+        .debugging(seed=seed)
+    )
+
+
+def test_learns_tiny_scenario(ray_session):
+    # Measured with seeds 1-3 on 2 cores: success over the last 100 episodes goes from
+    # 0.11-0.18 (random-like) to 0.90-0.94 after 16 iterations (about 55 s); 0.6 leaves margin.
+    algo = tiny_config().build_algo()
+    try:
+        first = algo.train()["env_runners"]["success_rate"]
+        for _ in range(15):
+            result = algo.train()
+        env = result["env_runners"]
+        learner = result["learners"]["team"]
+        assert first < 0.35
+        assert env["success_rate"] >= 0.6, env["success_rate"]
+        assert 0.0 < learner["active_agent_fraction"] <= 1.0
+        for key in ("collision_rate", "extra_time", "makespan"):
+            assert key in env  # the MAPF metrics reach RLlib's results
+    finally:
+        algo.stop()
+
+
+def test_target_critic_moves_by_tau_per_gradient_step(ray_session):
+    cfg = tiny_config().training(
+        train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1, tau=0.25
+    )
+    algo = cfg.build_algo()
+    try:
+        algo.train()
+        learner = algo.learner_group._learner
+        module = learner.module["team"].unwrapped()
+        target_before = [p.detach().clone() for p in module._target_critic.parameters()]
+        for p in module.parameters():
+            p.grad = None  # the optimizers skip parameters without gradients: main stays put
+        main = [p.detach().clone() for p in module.critic.parameters()]
+        learner.apply_gradients({})  # one gradient step of the real learner
+        for tb, ta, m in zip(target_before, module._target_critic.parameters(), main, strict=True):
+            assert torch.allclose(ta, 0.75 * tb + 0.25 * m, atol=1e-6)
+        # EnvRunners carry the actor only.
+        assert not hasattr(algo.env_runner.module["team"], "critic")
+    finally:
+        algo.stop()
+
+
+def test_paper_actor_critic_loss_trains(ray_session):
+    cfg = tiny_config().training(
+        loss="actor_critic",
+        actor_weight="target",
+        train_batch_size_per_learner=256,
+        minibatch_size=128,
+        num_epochs=1,
+    )
+    algo = cfg.build_algo()
+    try:
+        learner = algo.train()["learners"]["team"]
+        assert torch.isfinite(torch.tensor(float(learner["critic_loss"])))
+        assert "mean_actor_weight" in learner
+    finally:
+        algo.stop()
+
+
+def test_bad_algorithm_settings_are_rejected():
+    with pytest.raises(ConfigError, match="loss"):
+        ABMapperConfig().training(loss="sac").validate()
+    with pytest.raises(ConfigError, match="num_agent"):
+        ABMapperConfig().environment(env_config={"num_agent": 3}).validate()
+    with pytest.raises(ConfigError, match="tau"):
+        ABMapperConfig().training(tau=2.0).validate()
