@@ -1,8 +1,8 @@
-"""Registration of the environments with Tune, so an `env:` string in a YAML resolves.
+"""Registration with Tune: the environments (`env:` strings) and the algorithms (`run:` names).
 
 RLlib's new-stack EnvRunners resolve an env string only through Tune's registry or gymnasium, never
-as a class path. The creators import the RLlib front-ends lazily, so registering costs only Tune's
-registry import, and `import rllib_abmapper.env...` stays light.
+as a class path. The env creators import the RLlib front-ends lazily; the algorithm classes must be
+registered themselves, which imports RLlib's PPO (about a second).
 """
 
 from __future__ import annotations
@@ -11,6 +11,9 @@ from typing import Any
 
 #: Tune registry names of the two front-ends (`config.environment("abmapper_team", ...)`).
 ENV_NAMES = {"team": "abmapper_team", "per_agent": "abmapper_per_agent"}
+
+#: Tune trainable names of the algorithms (`run: ABMapper`, `Tuner("ABMapper")`).
+ALGORITHM_NAMES = ("ABMapper",)
 
 
 def make_team_env(config: Any = None) -> Any:
@@ -28,13 +31,16 @@ def make_per_agent_env(config: Any = None) -> Any:
 
 
 def register() -> None:
-    """Registers both front-ends with Tune under `ENV_NAMES` (safe to call again).
+    """Registers the envs (`ENV_NAMES`) and algorithms (`ALGORITHM_NAMES`) with Tune (idempotent).
 
     Before `ray.init()` the names wait in the driver and are pushed to the cluster when it starts;
     that push happens once, so after `ray.shutdown()` and a new `ray.init()` in the same process,
     call `register()` again.
     """
-    from ray.tune.registry import register_env
+    from ray.tune.registry import register_env, register_trainable
+
+    from rllib_abmapper.algorithms.abmapper import ABMapper
 
     register_env(ENV_NAMES["team"], make_team_env)
     register_env(ENV_NAMES["per_agent"], make_per_agent_env)
+    register_trainable("ABMapper", ABMapper)

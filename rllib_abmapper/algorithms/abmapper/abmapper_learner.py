@@ -111,7 +111,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
-        for module_id in self.module:
+        for module_id in self.module.keys():  # noqa: SIM118 (MultiRLModule is not iterable)
             module = self.module[module_id].unwrapped()
             if isinstance(module, TargetNetworkAPI):
                 module.make_target_networks()
@@ -184,7 +184,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
     def apply_gradients(self, gradients_dict: dict) -> None:
         super().apply_gradients(gradients_dict)
         # One soft target update per gradient step, as the paper does per update.
-        for module_id in self.module:
+        for module_id in self.module.keys():  # noqa: SIM118 (MultiRLModule is not iterable)
             module = self.module[module_id].unwrapped()
             if isinstance(module, TargetNetworkAPI):
                 tau = self.config.get_config_for_module(module_id).tau
