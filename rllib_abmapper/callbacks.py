@@ -51,6 +51,8 @@ class MAPFMetricsCallback(RLlibCallback):
         metrics = _last_episode_metrics(episode)
         if not metrics or metrics_logger is None:
             return
+        # Robots per env step, so progress lines can report robot-steps per second.
+        metrics_logger.log_value("team_size", float(metrics.get("num_agents", 0)), window=WINDOW)
         for key in LOGGED_METRICS:
             value = metrics.get(key)
             if value is not None and math.isfinite(value):

@@ -3,6 +3,7 @@
     abmapper evaluate --policy lra_star --scenario crowded_1 --episodes 100
     abmapper render --policy lra_star --scenario crowded_3 --out episode.gif
     abmapper scenarios
+    abmapper train tuned.yaml --stop-iters 10 [--resume]
 
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -28,7 +30,13 @@ from rllib_abmapper.lra_star_policy import LRAStarPolicy
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
 
 
-def _make_policy(name: str, seed: int) -> Any:
+def _make_policy(args: argparse.Namespace) -> Any:
+    """The policy named by `--policy`, or the trained module of a `CHECKPOINT` argument."""
+    name, seed = args.policy, args.seed
+    if getattr(args, "checkpoint", None):
+        from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+
+        return CheckpointPolicy(args.checkpoint, greedy=args.greedy, seed=seed)
     if name == "lra_star":
         return LRAStarPolicy(seed=seed)
     if name == "lra_star_no_yield":
@@ -56,25 +64,45 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode k uses seed SEED + k")
 
 
+def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "checkpoint",
+        nargs="?",
+        help="a checkpoint (or trial/experiment folder) of `abmapper train`; "
+        "without it, --policy picks a classical policy",
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--greedy", action="store_true", help="each agent's most likely action")
+    mode.add_argument(
+        "--sample", dest="greedy", action="store_false", help="sample actions (default)"
+    )
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Runs the evaluation and prints (or writes) its summary."""
     env_config = _env_config(args)
-    report = evaluate(env_config, _make_policy(args.policy, args.seed), args.episodes, args.seed)
-    print(f"policy {args.policy} on {args.scenario} ({env_config})")
+    policy = _make_policy(args)
+    report = evaluate(env_config, policy, args.episodes, args.seed)
+    label = (
+        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions)"
+        if args.checkpoint
+        else f"policy {args.policy}"
+    )
+    print(f"{label} on {args.scenario} ({env_config})")
     print(report.format())
     print(f"throughput: {report.agent_steps / max(report.seconds, 1e-9):,.0f} agent-steps/s")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"summary": report.summary(), "episodes": report.episodes}, f, indent=1)
     if args.gif:
-        _render(env_config, args.policy, args.seed, args.gif, args.cell_px)
+        _render(env_config, policy, args.seed, args.gif, args.cell_px)
     return 0
 
 
-def _render(env_config: dict[str, Any], policy: str, seed: int, out: str, cell_px: int) -> None:
+def _render(env_config: dict[str, Any], policy: Any, seed: int, out: str, cell_px: int) -> None:
     world = GridWorld(env_config)
     hook = record_frames(world, cell_px=cell_px)
-    metrics, _ = run_episode(world, _make_policy(policy, seed), seed, on_step=hook)
+    metrics, _ = run_episode(world, policy, seed, on_step=hook)
     write_gif(hook.frames, out)  # type: ignore[attr-defined]
     print(
         f"wrote {out}: {len(hook.frames)} frames, success rate "  # type: ignore[attr-defined]
@@ -98,7 +126,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             )
         )
         return 0
-    _render(env_config, args.policy, args.seed, args.out, args.cell_px)
+    _render(env_config, _make_policy(args), args.seed, args.out, args.cell_px)
     return 0
 
 
@@ -117,12 +145,78 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    """Runs the experiments of a tuned YAML with Tune (the removed `rllib train file.yaml`).
+
+    Everything is checked before Ray starts; a bad file raises `ConfigError` (exit code 2).
+
+    Returns:
+        0 when every trial finished, 1 when any failed.
+    """
+    from rllib_abmapper import tuned_yaml
+
+    if args.address and args.num_cpus is not None:
+        raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
+    experiments = tuned_yaml.load_experiments(args.file)
+    if args.experiment:
+        names = [e.name for e in experiments]
+        experiments = [e for e in experiments if e.name == args.experiment]
+        if not experiments:
+            raise ConfigError(
+                f"{args.file}: no experiment {args.experiment!r}; it has: {', '.join(names)}"
+            )
+    experiments = [
+        tuned_yaml.with_overrides(
+            e,
+            num_env_runners=args.num_env_runners,
+            stop_iters=args.stop_iters,
+            stop_timesteps=args.stop_timesteps,
+        )
+        for e in experiments
+    ]
+    # RLlib's own config checks and the CPUs each trial needs, still before Ray starts.
+    local_cpus = None if args.address else (args.num_cpus or os.cpu_count() or 1)
+    needs = [tuned_yaml.check_trials(exp, num_cpus=local_cpus) for exp in experiments]
+    storage = os.path.abspath(os.path.expanduser(args.storage_path))
+
+    import ray
+    import torch
+
+    import rllib_abmapper
+
+    torch.set_num_threads(1)
+    if args.address:
+        ray.init(address=args.address)
+    else:
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False)
+    failed = 0
+    try:
+        rllib_abmapper.register()  # names registered before this ray.init are pushed once only
+        have = ray.cluster_resources().get("CPU", 0.0)
+        for exp, need in zip(experiments, needs, strict=True):
+            if need.get("CPU", 0.0) > have:
+                print(
+                    f"abmapper: warning: {exp.name}: a trial needs {need['CPU']:g} CPUs, the "
+                    f"cluster has {have:g} now; its trials wait until it grows",
+                    file=sys.stderr,
+                )
+        for exp in experiments:
+            results = tuned_yaml.run_experiment(exp, storage, resume=args.resume)
+            text, errors = tuned_yaml.summarize(exp, results)
+            print(text, flush=True)
+            failed += errors
+    finally:
+        ray.shutdown()
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `abmapper`."""
     parser = argparse.ArgumentParser(prog="abmapper", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     ev = sub.add_parser("evaluate", help="evaluate a policy over many episodes")
+    _add_checkpoint_args(ev)
     _add_env_args(ev)
     ev.add_argument("--episodes", type=int, default=100)
     ev.add_argument("--json", help="write the summary and per-episode metrics here")
@@ -131,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_evaluate)
 
     rd = sub.add_parser("render", help="write a GIF of one episode")
+    _add_checkpoint_args(rd)
     _add_env_args(rd)
     rd.add_argument("--out", default="episode.gif")
     rd.add_argument("--cell-px", type=int, default=8)
@@ -139,6 +234,37 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("scenarios", help="list the scenario presets")
     sc.set_defaults(func=cmd_scenarios)
+
+    tr = sub.add_parser(
+        "train",
+        help="run a tuned YAML with Tune (replaces the removed `rllib train file.yaml`)",
+        description="Runs every experiment of a tuned YAML (run:, env:, stop:, config:, ...) "
+        "with Tune, after checking the whole file. See rllib_abmapper/tuned_yaml.py.",
+    )
+    tr.add_argument("file", help="the tuned YAML")
+    tr.add_argument("--experiment", help="run only this experiment of the file")
+    tr.add_argument(
+        "--address", help="join this Ray cluster (auto or HOST:PORT) instead of starting one"
+    )
+    tr.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
+    tr.add_argument("--num-env-runners", type=int, help="override config.num_env_runners")
+    tr.add_argument("--stop-iters", type=int, help="override stop.training_iteration")
+    tr.add_argument(
+        "--stop-timesteps", type=int, help="override stop.num_env_steps_sampled_lifetime"
+    )
+    tr.add_argument(
+        "--storage-path",
+        default="~/ray_results",
+        help="results and checkpoints go to STORAGE_PATH/EXPERIMENT (default ~/ray_results)",
+    )
+    tr.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue STORAGE_PATH/EXPERIMENT from its last checkpoints: unfinished and "
+        "failed trials, and finished ones short of the (new) stop criteria; trials keep the "
+        "configs stored with the run",
+    )
+    tr.set_defaults(func=cmd_train)
     return parser
 
 

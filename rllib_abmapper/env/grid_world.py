@@ -331,6 +331,7 @@ class GridWorld:
             "makespan": float(cost.max()),
             "sum_of_costs": float(cost.sum()),
             "episode_length": float(self.t),
+            "num_agents": float(self.num_agents),
             "static_collisions": float(self.collisions[0].sum()),
             "dynamic_collisions": float(self.collisions[1].sum()),
             "agent_collisions": float(self.collisions[2].sum()),
