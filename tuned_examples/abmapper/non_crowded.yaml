@@ -1,0 +1,28 @@
+# Expect: not tuned yet. The paper's AB-Mapper reaches 85.86% here and our LRA* baseline 99.4%
+# (README, Results). Measured so far on a 2-core CPU machine: see the README's AB-Mapper section.
+# The paper's own values are kept in comments; the settings below are the ones being tuned.
+#   abmapper train tuned_examples/abmapper/non_crowded.yaml
+abmapper-non-crowded:
+  run: ABMapper
+  env: abmapper_team
+  stop: {time_total_s: 3600}
+  checkpoint_config: {checkpoint_frequency: 10, checkpoint_at_end: true, num_to_keep: 3}
+  config:
+    env_config:
+      scenario: non_crowded
+      # Paper: static collision -5. With rewards x 0.1 that made staying the safest answer
+      # on crowded I within 10-20 iterations (measured); -0.5 keeps agents exploring.
+      rewards: {scale: 0.1, static_collision: -0.5}
+    num_env_runners: 0
+    num_envs_per_env_runner: 4
+    # Paper: actor 4e-5, critic 1e-4, one update per episode.
+    actor_lr: 3.0e-4
+    critic_lr: 1.0e-3
+    tau: 0.001
+    gamma: 0.99
+    lambda: 0.95
+    entropy_coeff: 0.01
+    train_batch_size_per_learner: 1024
+    minibatch_size: 256
+    num_epochs: 4
+    model_config: {z_neighbours: 6, communication: bigru, agent_order: index, encoder: light}
