@@ -545,6 +545,11 @@ def resolve_trainable(run: str) -> Any:
     from ray.tune.error import TuneError
     from ray.tune.registry import get_trainable_cls
 
+    from rllib_abmapper.registration import ALGORITHM_NAMES, register
+
+    if run in ALGORITHM_NAMES:
+        # Tune's registry forgets names across ray.shutdown()/ray.init(); ours are re-added.
+        register()
     try:
         with warnings.catch_warnings():
             # Registering RLlib's algorithms imports DreamerV3's debugging module, which makes a

@@ -1,5 +1,7 @@
-# Expect: not tuned yet. The paper's AB-Mapper reaches 81.45% here and our LRA* baseline 96.7%
-# (README, Results). Measured so far on a 2-core CPU machine: see the README's AB-Mapper section.
+# Expect: env_runners/success_rate about 0.89 after 25 min (78 iterations, 80k env steps) on a
+# 2-core CPU machine (one unseeded run, stopped at 25 of the 60 minutes below; held-out
+# evaluation of its checkpoint: 87.1% with sampled actions, 76.6% greedy).
+# The paper's AB-Mapper reaches 81.45% here, our LRA* baseline 96.7%; not tuned further yet.
 # The paper's own values are kept in comments; the settings below are the ones being tuned.
 #   abmapper train tuned_examples/abmapper/crowded_1.yaml
 abmapper-crowded-1:
