@@ -80,8 +80,12 @@ def measure(config, agents: int, iterations: int, batch: int) -> tuple[float, fl
                 iteration_rates.append(batch * agents / (time.perf_counter() - start))
         for _ in range(iterations):
             start = time.perf_counter()
-            episodes = synchronous_parallel_sample(
-                worker_set=algo.env_runner_group, max_env_steps=batch, sample_timeout_s=600
+            episodes, _ = synchronous_parallel_sample(
+                worker_set=algo.env_runner_group,
+                max_env_steps=batch,
+                sample_timeout_s=600,
+                _uses_new_env_runners=True,
+                _return_metrics=True,
             )
             seconds = time.perf_counter() - start
             steps = sum(e.env_steps() for e in episodes)
