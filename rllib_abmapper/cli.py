@@ -24,7 +24,7 @@ import yaml
 from rllib_abmapper.env.config import SCENARIOS, ConfigError, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
-from rllib_abmapper.evaluation import RandomPolicy, evaluate, record_frames, run_episode
+from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run_episode
 from rllib_abmapper.lra_star_policy import LRAStarPolicy
 
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
@@ -101,13 +101,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _render(env_config: dict[str, Any], policy: Any, seed: int, out: str, cell_px: int) -> None:
     world = GridWorld(env_config)
-    hook = record_frames(world, cell_px=cell_px)
-    metrics, _ = run_episode(world, policy, seed, on_step=hook)
-    write_gif(hook.frames, out)  # type: ignore[attr-defined]
-    print(
-        f"wrote {out}: {len(hook.frames)} frames, success rate "  # type: ignore[attr-defined]
-        f"{metrics['success_rate']:.3f}"
-    )
+    recorder = FrameRecorder(cell_px=cell_px)
+    metrics, _ = run_episode(world, policy, seed, on_step=recorder)
+    write_gif(recorder.frames, out)
+    print(f"wrote {out}: {len(recorder.frames)} frames, success rate {metrics['success_rate']:.3f}")
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -133,7 +130,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 def cmd_scenarios(args: argparse.Namespace) -> int:
     """Prints the scenario presets."""
     del args
-    for name, preset in SCENARIOS.items():
+    for name in SCENARIOS:
         cfg = make_env_config({"scenario": name})
         print(
             f"{name:<12} {cfg.num_agents:>4} agents  {cfg.map_height}x{cfg.map_width} "
@@ -141,7 +138,6 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
             f"{cfg.num_dynamic_obstacles} dynamic obstacles  z={cfg.z_neighbours}  "
             f"starts: {cfg.start_placement}"
         )
-        del preset
     return 0
 
 

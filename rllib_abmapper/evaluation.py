@@ -73,8 +73,7 @@ class EvaluationReport:
         for key, s in self.summary().items():
             lines.append(f"{key:<16}{s['mean']:>10.4f}{'+-' + format(s['ci95'], '.4f'):>10}")
         lines.append(
-            f"{len(self.episodes)} episodes, {self.agent_steps} agent-steps in "
-            f"{self.seconds:.1f} s"
+            f"{len(self.episodes)} episodes, {self.agent_steps} agent-steps in {self.seconds:.1f} s"
         )
         return "\n".join(lines)
 
@@ -118,12 +117,17 @@ def evaluate(
     return report
 
 
-def record_frames(world: GridWorld, cell_px: int = 8) -> Callable[[GridWorld], None]:
-    """An `on_step` hook that appends an RGB frame of the world to its `.frames` list."""
-    frames: list[np.ndarray] = []
+class FrameRecorder:
+    """An `on_step` hook of `run_episode` that keeps an RGB frame of every step in `frames`."""
 
-    def hook(w: GridWorld) -> None:
-        frames.append(
+    def __init__(self, cell_px: int = 8):
+        self.cell_px = cell_px
+        self.frames: list[np.ndarray] = []
+
+    def __call__(self, w: GridWorld) -> None:
+        """Renders the world as it is now."""
+        trails = w.obstacles.trail[: w.config.trail_length]
+        self.frames.append(
             render_rgb(
                 w.grid_map.obstacles,
                 w.positions,
@@ -131,14 +135,10 @@ def record_frames(world: GridWorld, cell_px: int = 8) -> Callable[[GridWorld], N
                 w.status,
                 w.obstacle_positions,
                 obstacle_trails=np.stack(
-                    [np.stack(np.divmod(t, w.grid_map.width), axis=1) for t in w.obstacles.trail]
+                    [w.grid_map.cell_rows[trails], w.grid_map.cell_cols[trails]], axis=-1
                 )
-                if w.obstacles.trail_length
+                if len(trails)
                 else None,
-                cell_px=cell_px,
+                cell_px=self.cell_px,
             )
         )
-
-    hook.frames = frames  # type: ignore[attr-defined]
-    del world
-    return hook

@@ -32,49 +32,12 @@ import numpy as np
 from ray.rllib.env.env_context import EnvContext
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
-from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult
+from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
 
 #: The single RLlib agent id of `TeamMAPFEnv`.
 TEAM_AGENT_ID = "team"
 
 EnvConfigLike = Mapping[str, Any] | EnvContext | None
-
-
-def _check_int_actions(value: Any, shape: tuple[int, ...], num_actions: int, name: str) -> Any:
-    """Validates integer actions of a given shape in `[0, num_actions)`.
-
-    The core checks shapes and ranges too, but its messages speak of `actions` of the world; this
-    check runs first so the message names the RLlib agent the bad value came from.
-
-    Args:
-        value: the action(s) as RLlib (or a user) passed them.
-        shape: the expected shape (`()` for one `Discrete` action).
-        num_actions: size of each discrete action set.
-        name: how to name the value in the message, e.g. `actions['team']`.
-
-    Returns:
-        The actions as an int64 array of `shape`.
-
-    Raises:
-        ValueError: naming `name`, the expected shape and the allowed range.
-    """
-    arr = np.asarray(value)
-    if arr.shape != shape:
-        what = "one integer action" if shape == () else f"shape {shape}, one action per robot"
-        raise ValueError(f"{name}: expected {what}, got shape {arr.shape}")
-    # Integral floats are accepted like the core does (some clients send 3.0).
-    integral = np.issubdtype(arr.dtype, np.integer) or (
-        np.issubdtype(arr.dtype, np.floating) and bool((arr == np.round(arr)).all())
-    )
-    if not integral:
-        raise ValueError(f"{name}: expected integers in 0..{num_actions - 1}, got {arr.dtype}")
-    arr = arr.astype(np.int64)
-    bad = (arr < 0) | (arr >= num_actions)
-    if bad.any():
-        raise ValueError(
-            f"{name}: {arr[bad].flat[0]} is out of range; allowed 0..{num_actions - 1}"
-        )
-    return arr
 
 
 def _per_copy_seed(config: EnvConfigLike) -> EnvConfigLike:
@@ -92,7 +55,9 @@ def _per_copy_seed(config: EnvConfigLike) -> EnvConfigLike:
     return {**config, "seed": int(mixed.generate_state(1)[0])}
 
 
-def team_observation(world: GridWorld, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
+def team_observation(
+    world: GridWorld, grid: np.ndarray, vector: np.ndarray
+) -> dict[str, np.ndarray]:
     """The team form of a world's observations (the `TeamMAPFEnv` observation space)."""
     return {
         "grid": grid,
@@ -219,7 +184,7 @@ class TeamMAPFEnv(_MAPFEnvBase):
                 f"({world.num_agents},) ints in 0..{world.num_actions - 1}; got keys "
                 f"{sorted(map(str, action_dict))}"
             )
-        actions = _check_int_actions(
+        actions = check_actions(
             action_dict[TEAM_AGENT_ID],
             (world.num_agents,),
             world.num_actions,
@@ -364,7 +329,7 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
                     "out of steps) and left the episode; send actions only for agents whose "
                     "last terminated and truncated flags were False"
                 )
-            actions[i] = _check_int_actions(value, (), world.num_actions, f"actions[{aid!r}]")
+            actions[i] = check_actions(value, (), world.num_actions, f"actions[{aid!r}]")
 
         out = self._step_world(actions)
         stepped = np.flatnonzero(active)

@@ -60,6 +60,30 @@ class StepResult(NamedTuple):
     truncated: bool
 
 
+def check_actions(
+    value: Any, shape: tuple[int, ...], num_actions: int, name: str, note: str = ""
+) -> np.ndarray:
+    """Integer actions of a given shape in `[0, num_actions)` as int64, or a ValueError naming `name`.
+
+    Integral floats (some clients send 3.0) are accepted. The RLlib front-ends call this with
+    the RLlib agent's name (`actions['team']`, `actions['agent_3']`, shape `()`).
+    """
+    arr = np.asarray(value)
+    if arr.shape != shape:
+        what = "one integer action" if shape == () else f"shape {shape}, one action per agent"
+        raise ValueError(f"{name}: expected {what}, got shape {arr.shape}")
+    if arr.dtype.kind not in "iu":
+        if arr.dtype.kind != "f" or (arr != np.round(arr)).any():
+            raise ValueError(
+                f"{name}: expected integers in 0..{num_actions - 1}, got dtype {arr.dtype}"
+            )
+        arr = arr.astype(np.int64)
+    if arr.size and not 0 <= arr.min() <= arr.max() < num_actions:
+        bad = arr[(arr < 0) | (arr >= num_actions)].flat[0]
+        raise ValueError(f"{name}: {bad} is out of range; allowed 0..{num_actions - 1}{note}")
+    return arr
+
+
 def build_map(config: EnvConfig) -> tuple[GridMap, np.ndarray | None, np.ndarray | None]:
     """The static map of a config and the fixed `(N, 2)` starts/goals it may carry."""
     if config.map_file is not None:
@@ -247,7 +271,9 @@ class GridWorld:
         dynamic_hit = moving & ~static_hit & obstacle_held[target]
         agent_hit = moving & ~static_hit & ~dynamic_hit & agent_held[target]
         ok = moving & ~static_hit & ~dynamic_hit & ~agent_hit
-        vertex = ok & contested(np.where(ok, target, gm.num_cells + self._idx), gm.num_cells + self.num_agents)
+        vertex = ok & contested(
+            np.where(ok, target, gm.num_cells + self._idx), gm.num_cells + self.num_agents
+        )
         agent_hit |= vertex
         ok &= ~vertex
         keys = np.where(ok, crossing_keys(pos, target, gm), -1)
@@ -363,22 +389,13 @@ class GridWorld:
         )
 
     def _check_actions(self, actions: Any) -> np.ndarray:
-        arr = np.asarray(actions)
-        if arr.shape != (self.num_agents,):
-            raise ValueError(
-                f"actions: expected shape ({self.num_agents},), one per agent, got {arr.shape}"
-            )
-        if arr.dtype.kind not in "iu":
-            if arr.dtype.kind != "f" or (arr != np.round(arr)).any():
-                raise ValueError(f"actions: expected integers, got dtype {arr.dtype}")
-            arr = arr.astype(np.int64)
-        if arr.size and not 0 <= arr.min() <= arr.max() < self.num_actions:
-            bad = arr[(arr < 0) | (arr >= self.num_actions)][0]
-            raise ValueError(
-                f"actions: {bad} is out of range; allowed 0..{self.num_actions - 1} "
-                f"({self.config.connectivity}-connected moves + stay)"
-            )
-        return arr
+        return check_actions(
+            actions,
+            (self.num_agents,),
+            self.num_actions,
+            "actions",
+            f" ({self.config.connectivity}-connected moves + stay)",
+        )
 
     def _update_path(self) -> None:
         """Guidance paths from the current cells: `(N, K + 1)` flat cells, column 0 = now."""
