@@ -167,6 +167,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             num_env_runners=args.num_env_runners,
             stop_iters=args.stop_iters,
             stop_timesteps=args.stop_timesteps,
+            num_samples=args.num_samples,
         )
         for e in experiments
     ]
@@ -244,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
     tr.add_argument("--num-env-runners", type=int, help="override config.num_env_runners")
+    tr.add_argument("--num-samples", type=int, help="override num_samples (Tune samples)")
     tr.add_argument("--stop-iters", type=int, help="override stop.training_iteration")
     tr.add_argument(
         "--stop-timesteps", type=int, help="override stop.num_env_steps_sampled_lifetime"

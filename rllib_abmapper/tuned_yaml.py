@@ -61,6 +61,8 @@ from rllib_abmapper.registration import ENV_NAMES
 
 __all__ = [
     "EXPERIMENT_KEYS",
+    "SCHEDULERS",
+    "SEARCH_ALGS",
     "SEARCH_SPACE_KEYS",
     "Experiment",
     "MapAllAgentsTo",
@@ -69,6 +71,7 @@ __all__ = [
     "build_param_space",
     "check_trials",
     "load_experiments",
+    "make_tune_config",
     "parse_experiments",
     "resolve_trainable",
     "run_experiment",
@@ -111,7 +114,15 @@ CHECKPOINT_DEFAULTS: dict[str, Any] = {
 }
 
 #: `tune_config` keys (the `tune.TuneConfig` fields a YAML can express).
-TUNE_CONFIG_KEYS = ("metric", "mode", "max_concurrent_trials", "time_budget_s", "reuse_actors")
+TUNE_CONFIG_KEYS = (
+    "metric",
+    "mode",
+    "max_concurrent_trials",
+    "time_budget_s",
+    "reuse_actors",
+    "scheduler",
+    "search_alg",
+)
 
 #: One-key dicts that are search spaces, and the `ray.tune` function each becomes.
 SEARCH_SPACE_KEYS = (
@@ -743,10 +754,188 @@ def _check_tune_config(raw: Any, where: str, errors: list[str]) -> dict[str, Any
             errors.append(f"{path}: expected seconds > 0, got {value!r}")
         elif key == "reuse_actors" and not isinstance(value, bool):
             errors.append(f"{path}: expected true or false, got {value!r}")
+        elif key == "scheduler":
+            value = _check_choice_spec(value, path, SCHEDULERS, "scheduler", errors)
+        elif key == "search_alg":
+            value = _check_choice_spec(value, path, SEARCH_ALGS, "search_alg", errors)
         out[key] = value
     if ("metric" in out) != ("mode" in out):
         errors.append(f"{where}: give both metric and mode, or neither")
     return out
+
+
+# --------------------------------------------------------------------------- schedulers, searchers
+
+
+@dataclasses.dataclass(frozen=True)
+class _Option:
+    """One argument of a scheduler or searcher: its check and how the message describes it."""
+
+    ok: Callable[[Any], bool]
+    expected: str
+
+
+def _int_at_least(low: int) -> _Option:
+    return _Option(
+        lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low,
+        f"an integer >= {low}",
+    )
+
+
+def _number_above(low: float, inclusive: bool = False) -> _Option:
+    return _Option(
+        lambda v: _is_number(v) and math.isfinite(v) and (v >= low if inclusive else v > low),
+        f"a number {'>=' if inclusive else '>'} {low:g}",
+    )
+
+
+_FLAG = _Option(lambda v: isinstance(v, bool), "true or false")
+_TIME_ATTR = _Option(
+    lambda v: isinstance(v, str) and bool(v),
+    "a result key that grows, e.g. training_iteration or time_total_s",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Choice:
+    """A scheduler or searcher a YAML can name: the class and the arguments it may pass."""
+
+    cls: str  # `pkg.module.Name`, imported when the run starts
+    options: dict[str, _Option]
+    aliases: tuple[str, ...] = ()
+
+
+#: `tune_config.scheduler.type` values (the names of `ray.tune.schedulers.create_scheduler`). The
+#: metric and mode come from `tune_config` (default: the highest episode_return_mean).
+SCHEDULERS: dict[str, _Choice] = {
+    "asha": _Choice(
+        "ray.tune.schedulers.ASHAScheduler",
+        {
+            "time_attr": _TIME_ATTR,
+            "max_t": _number_above(0),
+            "grace_period": _number_above(0),
+            "reduction_factor": _number_above(1),
+            "brackets": _int_at_least(1),
+            "stop_last_trials": _FLAG,
+        },
+        aliases=("async_hyperband",),
+    ),
+    "hyperband": _Choice(
+        "ray.tune.schedulers.HyperBandScheduler",
+        {
+            "time_attr": _TIME_ATTR,
+            "max_t": _number_above(0),
+            "reduction_factor": _number_above(1),
+            "stop_last_trials": _FLAG,
+        },
+    ),
+    "median_stopping_rule": _Choice(
+        "ray.tune.schedulers.MedianStoppingRule",
+        {
+            "time_attr": _TIME_ATTR,
+            "grace_period": _number_above(0, inclusive=True),
+            "min_samples_required": _int_at_least(1),
+            "min_time_slice": _number_above(0, inclusive=True),
+            "hard_stop": _FLAG,
+        },
+    ),
+    "fifo": _Choice("ray.tune.schedulers.FIFOScheduler", {}),
+}
+
+#: `tune_config.search_alg.type` values. Tune's random/grid search; model-based searchers
+#: (optuna, hyperopt, ...) need packages this plugin does not depend on.
+SEARCH_ALGS: dict[str, _Choice] = {
+    "random": _Choice(
+        "ray.tune.search.BasicVariantGenerator",
+        {
+            "random_state": _int_at_least(0),
+            "constant_grid_search": _FLAG,
+            "max_concurrent": _int_at_least(0),
+        },
+        aliases=("variant_generator", "basic_variant"),
+    ),
+}
+
+
+def _choice_by_name(table: Mapping[str, _Choice]) -> dict[str, str]:
+    names = {name: name for name in table}
+    names.update({a: name for name, c in table.items() for a in c.aliases})
+    return names
+
+
+def _check_choice_spec(
+    raw: Any, path: str, table: Mapping[str, _Choice], what: str, errors: list[str]
+) -> Any:
+    """Checks `{type: NAME, **arguments}` against `table`; returns it with the canonical type.
+
+    A bare `NAME` string is accepted for `{type: NAME}`.
+    """
+    names = _choice_by_name(table)
+    if isinstance(raw, str):
+        raw = {"type": raw}
+    if not isinstance(raw, Mapping) or "type" not in raw:
+        errors.append(
+            f"{path}: expected {{type: NAME, <arguments>}}, NAME one of {', '.join(names)}; "
+            f"got {raw!r}"
+        )
+        return raw
+    kind = raw["type"]
+    if kind not in names:
+        errors.append(_unknown(path, str(kind), list(names), f"{what} type"))
+        return dict(raw)
+    choice = table[names[kind]]
+    for key, value in raw.items():
+        if key == "type":
+            continue
+        if key in ("metric", "mode"):
+            errors.append(f"{path}.{key}: set it once, as tune_config.{key}")
+        elif key not in choice.options:
+            errors.append(
+                _unknown(path, str(key), list(choice.options), f"argument of {what} {kind!r}")
+                if choice.options
+                else f"{path}.{key}: {what} {kind!r} takes no arguments"
+            )
+        elif not choice.options[key].ok(value):
+            errors.append(f"{path}.{key}: expected {choice.options[key].expected}, got {value!r}")
+        elif choice.options[key] is _TIME_ATTR:
+            _check_result_key(value, f"{path}.{key}", errors)
+    if (
+        names[kind] == "asha"
+        and _is_number(raw.get("grace_period"))
+        and _is_number(raw.get("max_t"))
+        and raw["grace_period"] > raw["max_t"]
+    ):
+        errors.append(f"{path}: grace_period {raw['grace_period']} exceeds max_t {raw['max_t']}")
+    return {**raw, "type": names[kind]}
+
+
+def _build_choice(spec: Mapping[str, Any], table: Mapping[str, _Choice]) -> Any:
+    arguments = {k: v for k, v in spec.items() if k != "type"}
+    return _import_object(table[spec["type"]].cls)(**arguments)
+
+
+def make_tune_config(exp: Experiment) -> Any:
+    """The `tune.TuneConfig` of `exp`: its `tune_config` with the scheduler and searcher built.
+
+    With a scheduler or searcher and no `tune_config.metric`, both use the metric the summary
+    ranks by (the highest `env_runners/episode_return_mean`).
+
+    Args:
+        exp: a checked experiment.
+
+    Returns:
+        `tune.TuneConfig(num_samples=exp.num_samples, ...)`.
+    """
+    kwargs = dict(exp.tune_config)
+    scheduler = kwargs.pop("scheduler", None)
+    search_alg = kwargs.pop("search_alg", None)
+    if scheduler is not None:
+        kwargs["scheduler"] = _build_choice(scheduler, SCHEDULERS)
+    if search_alg is not None:
+        kwargs["search_alg"] = _build_choice(search_alg, SEARCH_ALGS)
+    if (scheduler or search_alg) and "metric" not in kwargs:
+        kwargs.update(metric=_DEFAULT_METRIC, mode="max")
+    return tune.TuneConfig(num_samples=exp.num_samples, **kwargs)
 
 
 def _check_search_spaces(value: Any, path: str, errors: list[str]) -> None:
@@ -1140,6 +1329,7 @@ def with_overrides(
     num_env_runners: int | None = None,
     stop_iters: int | None = None,
     stop_timesteps: int | None = None,
+    num_samples: int | None = None,
 ) -> Experiment:
     """A copy of `exp` with command-line overrides applied.
 
@@ -1148,6 +1338,7 @@ def with_overrides(
         num_env_runners: replaces `config.num_env_runners`.
         stop_iters: sets `stop.training_iteration`.
         stop_timesteps: sets `stop.num_env_steps_sampled_lifetime`.
+        num_samples: replaces `num_samples`.
 
     Returns:
         The new experiment (`exp` is unchanged).
@@ -1160,6 +1351,10 @@ def with_overrides(
         stop["training_iteration"] = stop_iters
     if stop_timesteps is not None:
         stop["num_env_steps_sampled_lifetime"] = stop_timesteps
+    if num_samples is not None:
+        if num_samples < 1:
+            raise ConfigError(f"--num-samples: expected an integer >= 1, got {num_samples}")
+        return dataclasses.replace(exp, config=config, stop=stop, num_samples=num_samples)
     return dataclasses.replace(exp, config=config, stop=stop)
 
 
@@ -1497,7 +1692,7 @@ def run_experiment(
         tuner = tune.Tuner(
             exp.run,
             param_space=build_param_space(exp),
-            tune_config=tune.TuneConfig(num_samples=exp.num_samples, **exp.tune_config),
+            tune_config=make_tune_config(exp),
             run_config=tune.RunConfig(
                 name=exp.name,
                 storage_path=storage_path,
@@ -1561,6 +1756,49 @@ def _error_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {lines[-1].strip() if lines else ''}"
 
 
+def _searched_values(exp: Experiment, config: Mapping[str, Any]) -> str:
+    """`actor_lr=0.0003 model_config.rnn_hidden=32`: the values a trial drew, by YAML path."""
+    view = _config_view(exp, config)
+    parts = []
+    for path, _ in _search_leaves(exp.config):
+        value: Any = view
+        for step in path:
+            inside = isinstance(value, Mapping) and step in value
+            inside = inside or (
+                isinstance(value, list) and isinstance(step, int) and step < len(value)
+            )
+            value = value[step] if inside else "?"
+        shown = f"{value:.3g}" if isinstance(value, float) else repr(_plain(value))
+        parts.append(f"{'.'.join(map(str, path))}={shown}")
+    return " ".join(parts)
+
+
+def _trial_table(
+    exp: Experiment, reported: Sequence[tuple[Any, dict[str, Any]]], metric: str, mode: str
+) -> list[str]:
+    """One line per trial, best first: iterations reached, the metric, the values it drew."""
+
+    def score(item: tuple[Any, dict[str, Any]]) -> float:
+        value = item[1].get(metric)
+        if not (_is_number(value) and math.isfinite(value)):
+            return math.inf  # unscored trials last
+        return -float(value) if mode == "max" else float(value)
+
+    target = exp.stop.get("training_iteration")
+    lines = [
+        f"  trials by {metric} ({mode}), iterations reached{f' of {target:g}' if target else ''}:"
+    ]
+    for r, flat in sorted(reported, key=score):
+        value = flat.get(metric)
+        shown = f"{value:.4g}" if _is_number(value) else "-"
+        lines.append(
+            f"    {flat.get('trial_id', os.path.basename(r.path)):<12} "
+            f"iter {flat.get('training_iteration', '?'):>4}  {shown:>10}  "
+            + _searched_values(exp, r.config or {})
+        )
+    return lines
+
+
 def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     """The end-of-run report: the best trial's config, its last result and checkpoint, errors.
 
@@ -1606,6 +1844,8 @@ def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     else:
         lines.append("  no trial reported a result")
         return "\n".join(lines), results.num_errors
+    if len(reported) > 1:
+        lines += _trial_table(exp, reported, metric, mode)
     metrics = best.metrics or {}
     flat = _flat_result(metrics)
     last = {k: flat[k] for k in ("training_iteration", "time_total_s") if k in flat}
