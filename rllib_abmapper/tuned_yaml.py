@@ -891,7 +891,7 @@ def _check_choice_spec(
             errors.append(f"{path}.{key}: set it once, as tune_config.{key}")
         elif key not in choice.options:
             errors.append(
-                _unknown(path, str(key), list(choice.options), f"argument of {what} {kind!r}")
+                _unknown(path, str(key), list(choice.options), f"{what} {kind!r} argument")
                 if choice.options
                 else f"{path}.{key}: {what} {kind!r} takes no arguments"
             )

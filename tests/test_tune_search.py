@@ -62,10 +62,9 @@ def error_of(tune_config: dict) -> str:
         (
             {"type": "asha", "grace_perod": 2},
             [
-                "tune_config.scheduler: unknown argument of scheduler 'asha' 'grace_perod'",
+                "tune_config.scheduler: unknown scheduler 'asha' argument 'grace_perod'",
                 "did you mean 'grace_period'?",
-                "Allowed: brackets, grace_period, max_t, reduction_factor, stop_last_trials, "
-                "time_attr",
+                "Allowed: brackets, grace_period, max_t, reduction_factor, stop_last_trials, time_attr",
             ],
         ),
         (
@@ -103,7 +102,7 @@ def test_bad_scheduler_fails_in_the_cli_before_ray_starts(tmp_path, capsys):
     path.write_text(yaml.safe_dump(tiny_search({"scheduler": {"type": "asha", "maxt": 3}})))
     assert main(["train", str(path), "--storage-path", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "unknown argument of scheduler 'asha' 'maxt'; did you mean 'max_t'?" in err
+    assert "unknown scheduler 'asha' argument 'maxt'; did you mean 'max_t'?" in err
     assert not ray.is_initialized()
 
 
