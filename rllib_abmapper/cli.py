@@ -4,6 +4,7 @@
     abmapper render --policy lra_star --scenario crowded_3 --out episode.gif
     abmapper scenarios
     abmapper train tuned.yaml --stop-iters 10 [--resume]
+    abmapper train tuned.yaml --address auto --num-env-runners 8   # join a running Ray cluster
 
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
@@ -150,9 +151,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         0 when every trial finished, 1 when any failed.
     """
     from rllib_abmapper import tuned_yaml
+    from rllib_abmapper.cluster import parse_runtime_env, plugin_runtime_env
 
     if args.address and args.num_cpus is not None:
         raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
+    runtime_env = parse_runtime_env(args.runtime_env)
     experiments = tuned_yaml.load_experiments(args.file)
     if args.experiment:
         names = [e.name for e in experiments]
@@ -183,9 +186,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     if args.address:
-        ray.init(address=args.address)
+        # Workers on other machines import the driver's copy of the plugin (see cluster.py).
+        ray.init(address=args.address, runtime_env=plugin_runtime_env(runtime_env))
+        print(
+            f"abmapper: joined the Ray cluster at {args.address}: {len(ray.nodes())} node(s), "
+            f"{ray.cluster_resources().get('CPU', 0):g} CPUs; the plugin ships to its workers",
+            file=sys.stderr,
+        )
     else:
-        ray.init(num_cpus=args.num_cpus, include_dashboard=False)
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False, runtime_env=runtime_env or None)
     failed = 0
     try:
         rllib_abmapper.register()  # names registered before this ray.init are pushed once only
@@ -242,6 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--experiment", help="run only this experiment of the file")
     tr.add_argument(
         "--address", help="join this Ray cluster (auto or HOST:PORT) instead of starting one"
+    )
+    tr.add_argument(
+        "--runtime-env",
+        metavar="YAML_OR_FILE",
+        help="Ray runtime_env for the workers, inline ({working_dir: ., env_vars: {A: '1'}}) "
+        "or a .yaml/.json file; with --address the plugin itself is added to py_modules",
     )
     tr.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
     tr.add_argument("--num-env-runners", type=int, help="override config.num_env_runners")
