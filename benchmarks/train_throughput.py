@@ -68,29 +68,36 @@ def stock_ppo_config(scenario: str, runners: int, batch: int) -> PPOConfig:
     )
 
 
+def sample_rates(algo, agents: int, repeats: int, batch: int) -> list[float]:
+    """Agent-steps/s of `repeats` sampling calls of `batch` env steps over all EnvRunners."""
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        episodes, _ = synchronous_parallel_sample(
+            worker_set=algo.env_runner_group,
+            max_env_steps=batch,
+            sample_timeout_s=600,
+            _uses_new_env_runners=True,
+            _return_metrics=True,
+        )
+        seconds = time.perf_counter() - start
+        steps = sum(e.env_steps() for e in episodes)
+        rates.append(steps * agents / seconds)
+    return rates
+
+
 def measure(config, agents: int, iterations: int, batch: int) -> tuple[float, float]:
     """Median (sampling, whole-iteration) agent-steps/s over `iterations` timed iterations."""
     algo = config.build_algo()
     try:
-        iteration_rates, sample_rates = [], []
+        iteration_rates = []
         for i in range(iterations + 1):
             start = time.perf_counter()
             algo.train()
             if i:  # the first is a warm-up
                 iteration_rates.append(batch * agents / (time.perf_counter() - start))
-        for _ in range(iterations):
-            start = time.perf_counter()
-            episodes, _ = synchronous_parallel_sample(
-                worker_set=algo.env_runner_group,
-                max_env_steps=batch,
-                sample_timeout_s=600,
-                _uses_new_env_runners=True,
-                _return_metrics=True,
-            )
-            seconds = time.perf_counter() - start
-            steps = sum(e.env_steps() for e in episodes)
-            sample_rates.append(steps * agents / seconds)
-        return statistics.median(sample_rates), statistics.median(iteration_rates)
+        sampling = sample_rates(algo, agents, iterations, batch)
+        return statistics.median(sampling), statistics.median(iteration_rates)
     finally:
         algo.stop()
 

@@ -7,7 +7,10 @@ my-experiment:
   stop: {training_iteration: 10, num_env_steps_sampled_lifetime: 100000}
   checkpoint_config: {checkpoint_frequency: 5, checkpoint_at_end: true, num_to_keep: 3}
   num_samples: 1
-  tune_config: {metric: env_runners/episode_return_mean, mode: max}
+  tune_config:                  # tune.TuneConfig fields; scheduler/search_alg as {type: ...}
+    metric: env_runners/episode_return_mean
+    mode: max
+    scheduler: {type: asha, max_t: 10, grace_period: 2}
   config:                       # AlgorithmConfig fields, the `to_dict()` / `from_dict()` form
     lr: {loguniform: [1e-5, 1e-3]}
     env_config: {scenario: tiny, flatten_observations: true}
@@ -32,6 +35,8 @@ config and checks it fits the CPUs (still without Ray). `build_param_space` give
 dict of only the keys the YAML sets; each trial's `Algorithm.__init__` merges it over
 `get_default_config()` (see its docstring for why). `run_experiment` runs (or `--resume`s) one
 experiment with a per-iteration `ProgressPrinter`; `summarize` reports the best trial.
+`make_tune_config` builds the scheduler and searcher named in `tune_config` (`SCHEDULERS`,
+`SEARCH_ALGS`; unknown types, arguments and values are `ConfigError`s like the rest).
 `rllib_abmapper.cli` (`abmapper train FILE.yaml`) strings these together.
 """
 
@@ -250,7 +255,9 @@ class Experiment:
             dicts not yet converted; see `build_param_space`).
         checkpoint_config: `tune.CheckpointConfig` arguments, defaults filled in.
         num_samples: Tune samples of the search space.
-        tune_config: further `tune.TuneConfig` arguments (`metric`, `mode`, ...).
+        tune_config: further `tune.TuneConfig` arguments (`metric`, `mode`, ...); `scheduler`
+            and `search_alg` as checked `{type: NAME, **arguments}` dicts (`make_tune_config`
+            builds them).
         source: the file it came from, for messages.
     """
 
