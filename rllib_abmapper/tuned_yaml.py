@@ -1807,7 +1807,11 @@ def _trial_table(
 
 
 def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
-    """The end-of-run report: the best trial's config, its last result and checkpoint, errors.
+    """The end-of-run report: errors, one line per trial, the best trial's config and result.
+
+    The trial lines (best first: iterations reached, the metric, the values the search drew)
+    appear when more than one trial reported; then the best trial's config, its last result and
+    checkpoint.
 
     The best trial is chosen by `tune_config.metric`/`mode`, else by the highest
     `env_runners/episode_return_mean`, among the trials that reported it; without that metric,
