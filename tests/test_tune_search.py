@@ -130,6 +130,18 @@ def test_scheduler_without_metric_uses_the_summary_metric():
     assert tune_config.mode == "max"
 
 
+def test_per_trial_resources_come_from_the_config():
+    data = tiny_search({"max_concurrent_trials": 1})
+    data["tiny-search"]["config"].update(
+        num_env_runners=2, num_cpus_per_env_runner=0.5, num_cpus_for_main_process=2
+    )
+    [exp] = parse_experiments(data)
+    assert check_trials(exp, num_cpus=4)["CPU"] == 3.0  # 2 for the trial, 2 x 0.5 for runners
+    with pytest.raises(ConfigError, match="a trial needs 3 CPUs"):
+        check_trials(exp, num_cpus=2)
+    assert make_tune_config(exp).max_concurrent_trials == 1
+
+
 def _printed_config(stdout: str) -> dict:
     """The YAML block under `config:` of the best-trial summary."""
     lines = stdout.splitlines()
