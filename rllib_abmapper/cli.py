@@ -184,7 +184,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.address:
         ray.init(address=args.address)
     else:
-        ray.init(num_cpus=args.num_cpus, include_dashboard=False)
+        ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False)
     failed = 0
     try:
         rllib_abmapper.register()  # names registered before this ray.init are pushed once only

@@ -112,6 +112,33 @@ def test_bicnet_gradient_reaches_every_live_agent():
     assert touched.tolist() == [True, True, False, True, True]
 
 
+@pytest.mark.parametrize("kind", ["bigru", "bilstm"])
+def test_bicnet_equals_a_packed_bidirectional_net(kind):
+    # The two-net layout must compute exactly what a packed bidirectional GRU/LSTM computes.
+    from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+    torch.manual_seed(0)
+    net = BicNet(8, 4, kind)
+    ref = (torch.nn.GRU if kind == "bigru" else torch.nn.LSTM)(
+        8, 4, batch_first=True, bidirectional=True
+    )
+    with torch.no_grad():
+        for name, p in net.rnn.named_parameters():
+            getattr(ref, name).copy_(p)
+            getattr(ref, name + "_reverse").copy_(getattr(net.rnn_backward, name))
+    features = torch.randn(3, 7, 8)
+    alive = torch.rand(3, 7) > 0.4
+    alive[2] = True
+    lengths = alive.sum(1).clamp(min=1)
+    seq = torch.stack([torch.cat([f[a], f[~a]]) for f, a in zip(features, alive, strict=True)])
+    packed = pack_padded_sequence(seq, lengths, batch_first=True, enforce_sorted=False)
+    expected, _ = pad_packed_sequence(ref(packed)[0], batch_first=True, total_length=7)
+    out = net(features, alive, torch.zeros(3, 7, 2))
+    for b in range(3):
+        assert torch.allclose(out[b][alive[b]], expected[b, : int(alive[b].sum())], atol=1e-6)
+        assert torch.all(out[b][~alive[b]] == 0)
+
+
 def test_nearest_neighbours_match_brute_force():
     rng = np.random.default_rng(0)
     pos = rng.permutation(400)[:12]
@@ -136,8 +163,9 @@ def test_attention_support_is_exactly_the_z_nearest():
     alive = torch.ones(1, 5, dtype=torch.bool)
     features = torch.randn(1, 5, 8)
     actions = torch.tensor([[0, 1, 2, 3, 4]])
-    q, alpha = critic(features, actions, positions, alive)
+    q, alpha = critic(features, actions, positions, alive, need_weights=True)
     assert alpha.shape == (1, 5, 2, 2)
+    assert torch.allclose(alpha.sum(-1), torch.ones(1, 5, 2))  # all weight on the 2 nearest
     for far in (3, 4):
         f2, a2 = features.clone(), actions.clone()
         f2[0, far] += 5.0

@@ -341,7 +341,7 @@ def ray_session():
     import torch
 
     torch.set_num_threads(1)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     # Tune pushes registered names to the cluster only once per process; re-register in case an
     # earlier session in this process already consumed them.
     rllib_abmapper.register()

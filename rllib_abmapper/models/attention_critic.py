@@ -75,35 +75,53 @@ class NearestAttentionCritic(nn.Module):
         actions: torch.Tensor,
         positions: torch.Tensor,
         alive: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Q-values `(B, N, A)` and the attention weights `(B, N, heads, k)`.
+        need_weights: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Q-values `(B, N, A)` and, if `need_weights`, the attention weights `(B, N, heads, k)`.
 
         Args:
             features: `(B, N, F)` state encodings `h(o_i)`.
             actions: `(B, N)` int actions taken (the neighbours' enter `e_i`).
             positions: `(B, N, 2)` cells, for the nearest-neighbour choice.
             alive: `(B, N)` bool; finished agents are nobody's neighbours.
+            need_weights: also return the weights over each agent's k neighbours (diagnostics).
         """
         b, n, _ = features.shape
         index, valid = nearest_neighbours(positions, alive, self.z)  # (B, N, k)
-        k = index.shape[-1]
         onehot = F.one_hot(actions.long(), self.num_actions).to(features.dtype)
         e = self.state_action(torch.cat([features, onehot], dim=-1))  # (B, N, D)
         d = e.shape[-1]
-        # Gather the neighbours' encodings: (B, N, k, D).
-        flat = index.reshape(b, n * k, 1).expand(b, n * k, d)
-        e_nb = torch.gather(e, 1, flat).reshape(b, n, k, d)
-        q = self.query(features).reshape(b, n, 1, self.heads, self.head_dim)
-        keys = self.key(e_nb).reshape(b, n, k, self.heads, self.head_dim)
-        vals = self.value(e_nb).reshape(b, n, k, self.heads, self.head_dim)
-        scores = (q * keys).sum(-1) / math.sqrt(self.head_dim)  # (B, N, k, heads)
-        scores = scores.masked_fill(~valid.unsqueeze(-1), -math.inf)
-        alpha = torch.softmax(scores, dim=2)
-        # An agent with no live neighbour attends to nothing: zero context, not NaN.
-        alpha = torch.nan_to_num(alpha, nan=0.0) * valid.unsqueeze(-1)
-        context = (alpha.unsqueeze(-1) * vals).sum(dim=2).reshape(b, n, d)  # (B, N, D)
+        # (B, N, D) -> (B, heads, N, head_dim) for attention over the agents of a row.
+        q = self.query(features).reshape(b, n, self.heads, self.head_dim).transpose(1, 2)
+        keys = self.key(e).reshape(b, n, self.heads, self.head_dim).transpose(1, 2)
+        vals = self.value(e).reshape(b, n, self.heads, self.head_dim).transpose(1, 2)
+        # Agent j may attend to agent i only if i is among j's z nearest: a (B, N, N) mask.
+        # Masked scores are -inf before the softmax, so non-neighbours get weight exactly 0 (and
+        # zero gradient); an agent with no live neighbour gets a zero context. Dense masked
+        # attention in one fused kernel is several times faster on CPU than gathering the
+        # (B, N, z, D) neighbour tensors.
+        allowed = torch.zeros(b, n, n, dtype=torch.bool, device=features.device)
+        allowed.scatter_(2, index, valid)
+        context = F.scaled_dot_product_attention(q, keys, vals, attn_mask=allowed.unsqueeze(1))
+        context = context.transpose(1, 2).reshape(b, n, d)  # (B, N, D)
+        # Some SDPA backends return NaN rather than 0 for a row with nothing to attend to.
+        context = torch.where(valid.any(-1, keepdim=True), context, 0.0)
         q_values = self.q_head(torch.cat([features, context], dim=-1))
+        if not need_weights:
+            return q_values, None
+        scores = (q.transpose(1, 2).unsqueeze(2) * _gather_rows(keys.transpose(1, 2), index)).sum(
+            -1
+        ) / math.sqrt(self.head_dim)  # (B, N, k, heads)
+        scores = scores.masked_fill(~valid.unsqueeze(-1), -math.inf)
+        alpha = torch.nan_to_num(torch.softmax(scores, dim=2), nan=0.0) * valid.unsqueeze(-1)
         return q_values, alpha.permute(0, 1, 3, 2)
+
+
+def _gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """`x` `(B, N, ...)` at `index` `(B, N, k)` -> `(B, N, k, ...)`."""
+    b, n, k = index.shape
+    rows = (index + torch.arange(b, device=index.device).view(b, 1, 1) * n).reshape(-1)
+    return x.reshape(b * n, *x.shape[2:])[rows].reshape(b, n, k, *x.shape[2:])
 
 
 class IndependentCritic(nn.Module):
@@ -121,7 +139,8 @@ class IndependentCritic(nn.Module):
         actions: torch.Tensor,
         positions: torch.Tensor,
         alive: torch.Tensor,
+        need_weights: bool = False,
     ) -> tuple[torch.Tensor, None]:
         """Q-values `(B, N, A)` (the other arguments are unused)."""
-        del actions, positions, alive
+        del actions, positions, alive, need_weights
         return self.q_head(features), None

@@ -1,12 +1,16 @@
 """Per-agent observation encoders: `(B*, C, V, V)` windows + `(B*, D)` vectors -> `(B*, H)`.
 
-Two variants, both shared across agents:
+Three variants, all shared across agents:
 
 * `paper`: the reference code's 6-layer CNN (conv3x3 32-32-32, max-pool 3/3, conv3x3 64-64-32,
   max-pool 3/2, flatten -> fc 64; vector -> fc 64; concat -> fc), with the ReLUs it lacks. About
   12 MFLOP per agent-step at 15 x 15: faithful, and slow on CPU.
 * `light`: three stride-2 3x3 convolutions (16-32-32 channels) -> fc; the same vector branch.
   About 40x cheaper; the default where it learns as well (README, "Results").
+* `mlp`: the flattened window -> fc 128 -> fc; the same vector branch. No spatial prior, but on
+  CPU a matrix product beats a small convolution: about 4x the training throughput of `light`.
+
+Convolutions run in channels-last memory layout, about 1.6x faster on CPU for these sizes.
 """
 
 from __future__ import annotations
@@ -14,10 +18,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-ENCODERS = ("light", "paper")
+ENCODERS = ("light", "paper", "mlp")
 
 
-def _conv_trunk(kind: str, channels: int) -> nn.Sequential:
+def _conv_trunk(kind: str, channels: int, view: int) -> nn.Sequential:
     if kind == "paper":
         return nn.Sequential(
             nn.Conv2d(channels, 32, 3, padding=1),
@@ -46,6 +50,8 @@ def _conv_trunk(kind: str, channels: int) -> nn.Sequential:
             nn.ReLU(),
             nn.Flatten(),
         )
+    if kind == "mlp":
+        return nn.Sequential(nn.Flatten(), nn.Linear(channels * view * view, 128), nn.ReLU())
     raise ValueError(f"encoder must be one of {ENCODERS}, got {kind!r}")
 
 
@@ -53,7 +59,7 @@ class ObservationEncoder(nn.Module):
     """Encodes one agent's window and vector into a feature vector.
 
     Args:
-        kind: `"light"` or `"paper"` (module docstring).
+        kind: `"light"`, `"paper"` or `"mlp"` (module docstring).
         channels: window channels `C`.
         view: window side `V`.
         vector_dim: vector size `D`.
@@ -62,7 +68,10 @@ class ObservationEncoder(nn.Module):
 
     def __init__(self, kind: str, channels: int, view: int, vector_dim: int, hidden: int):
         super().__init__()
-        self.trunk = _conv_trunk(kind, channels)
+        self.trunk = _conv_trunk(kind, channels, view)
+        self.channels_last = kind != "mlp"
+        if self.channels_last:
+            self.trunk.to(memory_format=torch.channels_last)
         with torch.no_grad():
             flat = self.trunk(torch.zeros(1, channels, view, view)).shape[-1]
         self.grid_fc = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU())
@@ -72,6 +81,8 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, grid: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
         """`grid` `(B*, C, V, V)`, `vector` `(B*, D)` -> `(B*, H)`."""
+        if self.channels_last:
+            grid = grid.contiguous(memory_format=torch.channels_last)
         g = self.grid_fc(self.trunk(grid))
         v = self.vector_fc(vector)
         return self.out(torch.cat([g, v], dim=-1))

@@ -119,7 +119,11 @@ class ABMapperTorchLearner(PPOTorchLearner):
             # RLlib's GAE has one value per row; ours one per agent of the row.
             self._learner_connector.remove(GeneralAdvantageEstimation)
             self._learner_connector.append(
-                PerAgentTargets(gamma=self.config.gamma, lambda_=self.config.lambda_)
+                PerAgentTargets(
+                    gamma=self.config.gamma,
+                    lambda_=self.config.lambda_,
+                    td_targets=self.config.loss == "actor_critic",
+                )
             )
 
     @override(PPOTorchLearner)

@@ -35,8 +35,8 @@ class ABMapperModelConfig(BaseModel):
     """`model_config` of the module (the `rl_module.model_config` of a tuned YAML).
 
     Attributes:
-        encoder: actor encoder, `light` or `paper` (`models.encoders`).
-        critic_encoder: critic encoder, `light` or `paper` (its own weights).
+        encoder: actor encoder, `light`, `mlp` or `paper` (`models.encoders`).
+        critic_encoder: critic encoder, `light`, `mlp` or `paper` (its own weights).
         hidden: per-agent feature size (64 in the paper).
         communication: `bigru`, `bilstm` or `none` (no BicNet: an ablation).
         rnn_hidden: BicNet hidden size per direction.
@@ -49,8 +49,8 @@ class ABMapperModelConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    encoder: str = Field("light", pattern="^(light|paper)$")
-    critic_encoder: str = Field("light", pattern="^(light|paper)$")
+    encoder: str = Field("light", pattern="^(light|paper|mlp)$")
+    critic_encoder: str = Field("light", pattern="^(light|paper|mlp)$")
     hidden: int = Field(64, ge=8)
     communication: str = Field("bigru", pattern="^(bigru|bilstm|none)$")
     rnn_hidden: int = Field(32, ge=4)

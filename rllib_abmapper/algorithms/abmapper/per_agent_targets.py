@@ -7,7 +7,8 @@ agents with their own rewards, terminations and values. The team env puts `agent
 
 * `pa_advantages`, `pa_value_targets`: per-agent GAE(lambda) on `V_j = sum_a pi Q_j(a)` (PPO loss);
 * `pa_td_targets`: `y = r + gamma Q_target(o', a')` with the target critic and the next actions
-  taken (the paper's actor-critic loss);
+  taken (the paper's actor-critic loss; zeros, and no target-critic pass, when `td_targets` is
+  off, as for the PPO loss);
 * `pa_mask`: the agent was acting at that step (finished agents and RLlib's artificial last
   step of each episode chunk are masked out of every loss).
 """
@@ -70,10 +71,11 @@ class PerAgentTargets(ConnectorV2):
         *,
         gamma: float,
         lambda_: float,
+        td_targets: bool = True,
         **kwargs: Any,
     ):
         super().__init__(input_observation_space, input_action_space, **kwargs)
-        self.gamma, self.lambda_ = gamma, lambda_
+        self.gamma, self.lambda_, self.td_targets = gamma, lambda_, td_targets
 
     @override(ConnectorV2)
     def __call__(self, *, rl_module: Any, episodes: list, batch: dict, **kwargs: Any) -> dict:
@@ -86,10 +88,17 @@ class PerAgentTargets(ConnectorV2):
                 continue
             eps = [e for e in sa_episodes if e.module_id in (None, module_id)]
             with torch.no_grad():
-                values = module.compute_values(module_batch).cpu().numpy()  # (rows, N)
-                q_next = module.forward_target(module_batch)[Q_VALUES]  # (rows, N, A)
-                actions = module_batch[Columns.ACTIONS].long()
-                q_taken = q_next.gather(-1, actions.unsqueeze(-1)).squeeze(-1).cpu().numpy()
+                # V_j under the policy that sampled the batch: its logits came with the batch,
+                # which saves an actor pass over every row.
+                obs, actions = module_batch[Columns.OBS], module_batch[Columns.ACTIONS].long()
+                q = module.q_values(obs, actions)  # (rows, N, A)
+                behaviour = module_batch[Columns.ACTION_DIST_INPUTS].reshape(q.shape)
+                values = (torch.softmax(behaviour, dim=-1) * q).sum(-1).cpu().numpy()
+                if self.td_targets:
+                    q_next = module.forward_target(module_batch)[Q_VALUES]  # (rows, N, A)
+                    q_taken = q_next.gather(-1, actions.unsqueeze(-1)).squeeze(-1).cpu().numpy()
+                else:
+                    q_taken = np.zeros_like(values)
             ended = module_batch[Columns.TERMINATEDS].cpu().numpy().astype(bool)  # (rows,)
             out = {k: [] for k in (PA_ADVANTAGES, PA_VALUE_TARGETS, PA_TD_TARGETS, PA_MASK)}
             start = 0
