@@ -107,9 +107,7 @@ def main() -> None:
     args = parser.parse_args()
 
     torch.set_num_threads(1)
-    ray.init(
-        address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False
-    )
+    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     rllib_abmapper.register()
     print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
     print(f"{'scenario':<12}{'runners':>8}  {'algorithm':<24}{'sampling':>12}{'iteration':>12}")

@@ -104,7 +104,9 @@ class LRAStarPolicy:
             # Of two crossing agents, the one with the lower priority yields.
             if lose.any():
                 block_best = np.full(2 * gm.num_cells, -1.0)
-                np.maximum.at(block_best, np.where(lose, keys >> 1, 0), np.where(lose, priority, -1))
+                np.maximum.at(
+                    block_best, np.where(lose, keys >> 1, 0), np.where(lose, priority, -1)
+                )
                 moving &= ~lose | (priority == block_best[np.where(lose, keys >> 1, 0)])
             choice = np.where(moving, choice, 0)
 

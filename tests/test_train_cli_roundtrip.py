@@ -37,15 +37,25 @@ def test_every_tuned_yaml_loads_and_validates(path):
 @pytest.mark.slow
 def test_train_resume_evaluate_roundtrip(tmp_path):
     yaml_path = ROOT / "tuned_examples" / "abmapper" / "debug_tiny.yaml"
-    first = abmapper("train", yaml_path, "--stop-iters", 1, "--storage-path", tmp_path,
-                     "--num-cpus", 2)
+    first = abmapper(
+        "train", yaml_path, "--stop-iters", 1, "--storage-path", tmp_path, "--num-cpus", 2
+    )
     assert first.returncode == 0, first.stderr[-3000:]
     assert "iter 1 " in first.stdout
     experiment = tmp_path / "abmapper-debug-tiny"
     assert list(experiment.glob("*/checkpoint_000000"))
 
-    resumed = abmapper("train", yaml_path, "--resume", "--stop-iters", 2, "--storage-path",
-                       tmp_path, "--num-cpus", 2)
+    resumed = abmapper(
+        "train",
+        yaml_path,
+        "--resume",
+        "--stop-iters",
+        2,
+        "--storage-path",
+        tmp_path,
+        "--num-cpus",
+        2,
+    )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "iter 2 " in resumed.stdout and "iter 1 " not in resumed.stdout  # continued
 

@@ -124,6 +124,7 @@ class DistanceOracle:
         self._slot_of[goals] = rows
         self._goal_of[rows] = goals
         self._used += goals.size
+
     def _next_cells(self, dist: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """`(K, H*W)` next cell per goal row: the neighbour with the smallest (distance, euclid)."""
         k, n = dist.shape

@@ -45,7 +45,9 @@ def sample_near_goal(
                 & (components[cand] == components[goals[pending]])
             )
             # Two agents drawing the same cell in one round: the first keeps it.
-            _, first = np.unique(np.where(ok, cand, -1 - np.arange(pending.size)), return_index=True)
+            _, first = np.unique(
+                np.where(ok, cand, -1 - np.arange(pending.size)), return_index=True
+            )
             unique = np.zeros(pending.size, dtype=bool)
             unique[first] = True
             ok &= unique
