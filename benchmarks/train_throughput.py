@@ -1,7 +1,7 @@
 """Training throughput through RLlib: ABMapper on the team env vs stock PPO on the per-agent env.
 
     python benchmarks/train_throughput.py [--scenarios crowded_1 crowded_3] [--runners 0 1]
-        [--iterations 3] [--encoders light paper]
+        [--iterations 3] [--encoders mlp light paper] [--epochs 1] [--envs-per-runner 4]
 
 For each scenario and number of EnvRunners it builds the algorithm, runs one warm-up iteration,
 then times `--iterations` iterations, and reports agent-steps per second (agents x env steps) of
@@ -28,11 +28,11 @@ from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.env.config import make_env_config
 
 
-def _shared(config, runners: int):
+def _shared(config, runners: int, envs: int):
     return (
         config.env_runners(
             num_env_runners=runners,
-            num_envs_per_env_runner=4,
+            num_envs_per_env_runner=envs,
             rollout_fragment_length="auto",
         )
         .learners(num_learners=0)
@@ -40,23 +40,25 @@ def _shared(config, runners: int):
     )
 
 
-def abmapper_config(scenario: str, runners: int, batch: int, encoder: str) -> ABMapperConfig:
-    """ABMapper with its defaults except the batch and the encoder."""
+def abmapper_config(
+    scenario: str, runners: int, batch: int, encoder: str, epochs: int, envs: int
+) -> ABMapperConfig:
+    """ABMapper with its defaults except the batch, epochs and the encoder."""
     cfg = ABMapperConfig().environment(env_config={"scenario": scenario, "rewards": {"scale": 0.1}})
-    cfg = _shared(cfg, runners)
+    cfg = _shared(cfg, runners, envs)
     return cfg.training(
-        train_batch_size_per_learner=batch, minibatch_size=max(16, batch // 4), num_epochs=1
+        train_batch_size_per_learner=batch, minibatch_size=max(16, batch // 4), num_epochs=epochs
     ).rl_module(model_config={"encoder": encoder, "critic_encoder": encoder})
 
 
-def stock_ppo_config(scenario: str, runners: int, batch: int) -> PPOConfig:
+def stock_ppo_config(scenario: str, runners: int, batch: int, epochs: int, envs: int) -> PPOConfig:
     """RLlib's PPO, one agent id per robot, one shared policy, default MLP on flat observations."""
     n = make_env_config({"scenario": scenario}).num_agents
     cfg = PPOConfig().environment(
         "abmapper_per_agent",
         env_config={"scenario": scenario, "flatten_observations": True, "rewards": {"scale": 0.1}},
     )
-    cfg = _shared(cfg, runners)
+    cfg = _shared(cfg, runners, envs)
     return cfg.multi_agent(
         policies={"shared"},
         policy_mapping_fn=lambda agent_id, *args, **kwargs: "shared",
@@ -64,7 +66,7 @@ def stock_ppo_config(scenario: str, runners: int, batch: int) -> PPOConfig:
     ).training(
         train_batch_size_per_learner=batch * n,
         minibatch_size=max(16, batch * n // 4),
-        num_epochs=1,
+        num_epochs=epochs,
     )
 
 
@@ -101,7 +103,9 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=["crowded_1", "crowded_3"])
     parser.add_argument("--runners", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--iterations", type=int, default=3)
-    parser.add_argument("--encoders", nargs="+", default=["light"])
+    parser.add_argument("--encoders", nargs="+", default=["mlp", "light"])
+    parser.add_argument("--epochs", type=int, default=1, help="passes over each batch")
+    parser.add_argument("--envs-per-runner", type=int, default=4)
     parser.add_argument("--batch", type=int, default=512, help="env steps per iteration")
     parser.add_argument("--no-stock", action="store_true", help="skip the stock PPO baseline")
     args = parser.parse_args()
@@ -109,18 +113,31 @@ def main() -> None:
     torch.set_num_threads(1)
     ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     rllib_abmapper.register()
-    print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}, batch {args.batch} env "
+        f"steps, {args.epochs} epoch(s), {args.envs_per_runner} envs per runner"
+    )
     print(f"{'scenario':<12}{'runners':>8}  {'algorithm':<24}{'sampling':>12}{'iteration':>12}")
     for scenario in args.scenarios:
         agents = make_env_config({"scenario": scenario}).num_agents
         for runners in args.runners:
             rows = [
-                (f"ABMapper ({enc})", abmapper_config(scenario, runners, args.batch, enc))
+                (
+                    f"ABMapper ({enc})",
+                    abmapper_config(
+                        scenario, runners, args.batch, enc, args.epochs, args.envs_per_runner
+                    ),
+                )
                 for enc in args.encoders
             ]
             if not args.no_stock:
                 rows.append(
-                    ("stock PPO, per-agent", stock_ppo_config(scenario, runners, args.batch))
+                    (
+                        "stock PPO, per-agent",
+                        stock_ppo_config(
+                            scenario, runners, args.batch, args.epochs, args.envs_per_runner
+                        ),
+                    )
                 )
             for name, cfg in rows:
                 sample, whole = measure(cfg, agents, args.iterations, args.batch)

@@ -25,4 +25,4 @@ abmapper-crowded-2:
     train_batch_size_per_learner: 1024
     minibatch_size: 256
     num_epochs: 4
-    model_config: {z_neighbours: 5, communication: bigru, agent_order: index, encoder: light}
+    model_config: {z_neighbours: 5, communication: bigru, agent_order: index, encoder: mlp}

@@ -49,8 +49,8 @@ class ABMapperModelConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    encoder: str = Field("light", pattern="^(light|paper|mlp)$")
-    critic_encoder: str = Field("light", pattern="^(light|paper|mlp)$")
+    encoder: str = Field("mlp", pattern="^(light|paper|mlp)$")
+    critic_encoder: str = Field("mlp", pattern="^(light|paper|mlp)$")
     hidden: int = Field(64, ge=8)
     communication: str = Field("bigru", pattern="^(bigru|bilstm|none)$")
     rnn_hidden: int = Field(32, ge=4)
