@@ -362,3 +362,41 @@ def test_soft_update_moves_target_by_tau():
         target.weight.fill_(0.0)
     soft_update([(main, target)], tau=0.001)
     assert torch.allclose(target.weight, torch.full_like(target.weight, 0.001))
+
+
+def test_blocked_moves_are_masked_and_staying_never_is():
+    from rllib_abmapper.env.grid_map import action_deltas
+
+    module = make_module(3, mask_blocked_moves=True)
+    obs = team_obs(3)
+    obs["grid"][:, :, 0] = 0.0
+    r = V // 2
+    deltas = action_deltas(8)
+    obs["grid"][:, 1, 0, r + deltas[2, 0], r + deltas[2, 1]] = 1.0  # a wall on agent 1's move 2
+    obs["grid"][:, 2, 0] = 1.0  # agent 2 boxed in on every side (and its own cell marked)
+    with torch.no_grad():
+        probs = torch.softmax(module.actor_logits(obs), dim=-1)
+    assert torch.all(probs[:, 1, 2] == 0) and torch.all(probs[:, 1, [0, 1, 3]] > 0)
+    assert torch.all(probs[:, 0] > 0)  # nothing blocks agent 0
+    assert torch.allclose(probs[:, 2, 0], torch.ones(2))  # only staying is left
+    # Without the mask the same wall leaves the move possible.
+    free = make_module(3)
+    with torch.no_grad():
+        assert torch.all(torch.softmax(free.actor_logits(obs), dim=-1)[:, 1, 2] > 0)
+
+
+def test_blocked_move_mask_needs_the_default_observation():
+    obs = gym.spaces.Dict(
+        {
+            "grid": gym.spaces.Box(0, 1, (2, 3, V, V), np.float32),
+            "vector": gym.spaces.Box(-2, 2, (2, 3), np.float32),
+            "positions": gym.spaces.Box(0, 100, (2, 2), np.float32),
+            "alive": gym.spaces.Box(0, 1, (2,), np.float32),
+        }
+    )
+    with pytest.raises(ConfigError, match="mask_blocked_moves"):
+        ABMapperTorchRLModule(
+            observation_space=obs,
+            action_space=gym.spaces.MultiDiscrete([A] * 2),
+            model_config={"z_neighbours": 1, "mask_blocked_moves": True},
+        )

@@ -23,12 +23,17 @@ from torch import nn
 
 from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_map import action_deltas
 from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAttentionCritic
 from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
 
 #: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
 Q_VALUES = "q_values"
+#: Logit of a masked move (`mask_blocked_moves`).
+BLOCKED_LOGIT = -1e9
+#: Channels of the `default` observation, whose channel 0 is static.
+DEFAULT_CHANNELS = 5
 
 
 class ABMapperModelConfig(BaseModel):
@@ -45,6 +50,9 @@ class ABMapperModelConfig(BaseModel):
         z_neighbours: neighbours each agent attends to (filled from the scenario if unset).
         attention_heads: attention heads (4 in the reference code).
         attention_dim: key/query/value size over all heads.
+        mask_blocked_moves: give moves into a cell the agent sees as static (channel 0 of the
+            `default` observation: walls, off-map, finished agents) zero probability. Not in the
+            paper; such a move always fails, so this only removes certain collisions.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -59,6 +67,7 @@ class ABMapperModelConfig(BaseModel):
     z_neighbours: int = Field(3, ge=1)
     attention_heads: int = Field(4, ge=1)
     attention_dim: int = Field(64, ge=4)
+    mask_blocked_moves: bool = False
 
 
 def parse_model_config(raw: dict[str, Any] | None) -> ABMapperModelConfig:
@@ -108,6 +117,18 @@ class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, I
             nn.Linear(cfg.hidden, self.num_actions),
         )
         self._dist_cls = team_categorical(self.num_actions)
+        if cfg.mask_blocked_moves:
+            if c != DEFAULT_CHANNELS:
+                raise ConfigError(
+                    "model_config.mask_blocked_moves needs the 'default' observation (5 channels, "
+                    f"channel 0 static), got {c} channels"
+                )
+            # Flat index, in the (V, V) window, of the cell each action moves to.
+            deltas = torch.as_tensor(action_deltas(4 if self.num_actions == 5 else 8))
+            r = v // 2
+            self.register_buffer(
+                "_target_cells", (r + deltas[:, 0]) * v + (r + deltas[:, 1]), persistent=False
+            )
         if self.inference_only:
             return
         self.critic_encoder = ObservationEncoder(cfg.critic_encoder, c, v, d, cfg.hidden)
@@ -134,7 +155,13 @@ class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, I
         grid, vector, positions, alive = self.unpack(obs)
         features = self.actor_encoder.encode_agents(grid, vector)  # (B, N, H)
         messages = self.bicnet(features, alive, positions)  # (B, N, 2 * rnn_hidden)
-        return self.pi(torch.cat([features, messages], dim=-1))
+        logits = self.pi(torch.cat([features, messages], dim=-1))
+        if self.abm_config.mask_blocked_moves:
+            static = grid[:, :, 0].flatten(2)[..., self._target_cells] > 0.5  # (B, N, A)
+            static[..., 0] = False  # staying is always possible
+            # A large finite value, not -inf: probabilities 0, entropy and log-ratios stay finite.
+            logits = logits.masked_fill(static, BLOCKED_LOGIT)
+        return logits
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
