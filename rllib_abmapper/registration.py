@@ -13,7 +13,7 @@ from typing import Any
 ENV_NAMES = {"team": "abmapper_team", "per_agent": "abmapper_per_agent"}
 
 #: Tune trainable names of the algorithms (`run: ABMapper`, `Tuner("ABMapper")`).
-ALGORITHM_NAMES = ("ABMapper",)
+ALGORITHM_NAMES = ("ABMapper", "Mapper", "MapperAttention", "MapperBicNet")
 
 
 def make_team_env(config: Any = None) -> Any:
@@ -40,7 +40,9 @@ def register() -> None:
     from ray.tune.registry import register_env, register_trainable
 
     from rllib_abmapper.algorithms.abmapper import ABMapper
+    from rllib_abmapper.algorithms.mapper import Mapper, MapperAttention, MapperBicNet
 
     register_env(ENV_NAMES["team"], make_team_env)
     register_env(ENV_NAMES["per_agent"], make_per_agent_env)
-    register_trainable("ABMapper", ABMapper)
+    for algorithm in (ABMapper, Mapper, MapperAttention, MapperBicNet):
+        register_trainable(algorithm.__name__, algorithm)
