@@ -4,6 +4,7 @@
     abmapper render --policy lra_star --scenario crowded_3 --out episode.gif
     abmapper scenarios
     abmapper train tuned.yaml --stop-iters 10 [--resume]
+    abmapper compare --methods mapper,abmapper --envs crowded_1 --seeds 0 1 2 --budget 200000
 
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
@@ -206,6 +207,60 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Trains and evaluates methods x envs x seeds (`rllib_abmapper.comparison`).
+
+    Returns:
+        0 when every run has its result, 1 when any failed.
+    """
+    from rllib_abmapper import comparison
+
+    if args.address and args.num_cpus is not None:
+        raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
+    failed = comparison.compare(
+        args.methods,
+        args.envs,
+        args.seeds,
+        args.budget,
+        args.out,
+        budget_unit=args.budget_unit,
+        eval_episodes=args.eval_episodes,
+        greedy=args.greedy,
+        tuned_dir=args.tuned_dir,
+        address=args.address,
+        num_cpus=args.num_cpus,
+    )
+    return 1 if failed else 0
+
+
+def _add_compare_parser(sub: Any) -> None:
+    from rllib_abmapper.comparison import ENVS, METHODS, PAPER_ENVS
+
+    cp = sub.add_parser(
+        "compare",
+        help="train and evaluate methods x envs x seeds under one budget; table, curves, CSV",
+        description="The paper's comparison: every method on every env and seed, the same "
+        "budget each, through Ray Tune; writes OUT/table.md, OUT/curves.png, OUT/runs.csv. "
+        "Rerunning with the same --out skips finished runs.",
+    )
+    cp.add_argument(
+        "--methods", nargs="+", default=list(METHODS), help=f"of {', '.join(METHODS)} (all)"
+    )
+    cp.add_argument(
+        "--envs", nargs="+", default=list(PAPER_ENVS), help=f"of {', '.join(ENVS)} (the paper's 4)"
+    )
+    cp.add_argument("--seeds", nargs="+", default=["0", "1", "2"], help="ints (0 1 2)")
+    cp.add_argument("--budget", type=int, required=True, help="per run, in --budget-unit")
+    cp.add_argument("--budget-unit", default="env_steps", choices=["env_steps", "episodes"])
+    cp.add_argument("--out", default="compare_results", help="output and resume folder")
+    cp.add_argument("--eval-episodes", type=int, default=20, help="held-out episodes per run")
+    cp.add_argument("--greedy", action="store_true", help="evaluate greedy (default: sampled)")
+    cp.add_argument("--tuned-dir", help="folder of <method>/<env>.yaml (the repo's tuned_examples)")
+    cp.add_argument("--address", help="join this Ray cluster instead of starting one")
+    cp.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
+    cp.set_defaults(func=cmd_compare)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `abmapper`."""
     parser = argparse.ArgumentParser(prog="abmapper", description=__doc__.split("\n")[0])
@@ -261,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
         "configs stored with the run",
     )
     tr.set_defaults(func=cmd_train)
+    _add_compare_parser(sub)
     return parser
 
 

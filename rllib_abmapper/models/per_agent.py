@@ -105,7 +105,7 @@ def per_agent_trunk(num_agents: int, template: nn.Sequential) -> nn.Sequential:
         elif isinstance(layer, nn.ReLU | nn.MaxPool2d | nn.Flatten | nn.LeakyReLU | nn.Tanh):
             layers.append(layer)  # per channel or per element: agents stay apart
         else:
-            raise ValueError(f"per_agent_trunk: no per-agent form of {type(layer).__name__}")
+            raise TypeError(f"per_agent_trunk: no per-agent form of {type(layer).__name__}")
     return nn.Sequential(*layers)
 
 
@@ -118,7 +118,7 @@ def per_agent_mlp(num_agents: int, template: nn.Sequential) -> nn.Sequential:
         elif isinstance(layer, nn.ReLU | nn.LeakyReLU | nn.Tanh):
             layers.append(layer)
         else:
-            raise ValueError(f"per_agent_mlp: no per-agent form of {type(layer).__name__}")
+            raise TypeError(f"per_agent_mlp: no per-agent form of {type(layer).__name__}")
     return nn.Sequential(*layers)
 
 

@@ -54,9 +54,7 @@ def evolution_sources(returns: np.ndarray, rng: np.random.Generator) -> np.ndarr
 
 
 @torch.no_grad()
-def copy_agent_slices(
-    tensors: Iterable[torch.Tensor], sources: np.ndarray | torch.Tensor
-) -> None:
+def copy_agent_slices(tensors: Iterable[torch.Tensor], sources: np.ndarray | torch.Tensor) -> None:
     """`t[i] = t[sources[i]]` along the leading agent axis of every tensor, in place."""
     src = torch.as_tensor(np.asarray(sources), dtype=torch.long)
     moved = src != torch.arange(src.shape[0])

@@ -57,8 +57,11 @@ def _grad_clip_errors(config: Any) -> list[str]:
     # one agent's gradient shrink another's. Clipping each value keeps the agents apart.
     if config.grad_clip is not None and config.grad_clip_by != "value":
         return [
-            f"grad_clip_by: {config.grad_clip_by!r} couples the independent agents (one norm "
-            "over all of them); allowed with independent actors: 'value', or grad_clip: null"
+            (
+                f"grad_clip_by: {config.grad_clip_by!r} couples the independent agents (one "
+                "norm over all of them); allowed with independent actors: 'value', or "
+                "grad_clip: null"
+            )
         ]
     return []
 
@@ -208,7 +211,9 @@ class MapperBicNetConfig(ABMapperConfig):
                 "about; allowed: bigru, bilstm"
             )
         if not isinstance(self.lr, int | float) or self.lr <= 0:
-            raise ConfigError(f"MapperBicNet config: lr: must be a positive number, got {self.lr!r}")
+            raise ConfigError(
+                f"MapperBicNet config: lr: must be a positive number, got {self.lr!r}"
+            )
         super().validate()
 
 

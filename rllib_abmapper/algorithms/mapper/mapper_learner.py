@@ -105,7 +105,9 @@ class EvolutionLearnerMixin:
                 window=1,
             )
         self.metrics.log_value("evolution_rounds", self._evolution_round, window=1)
-        self.metrics.log_value("evolution_interval_episodes", self._episode_returns.episodes, window=1)
+        self.metrics.log_value(
+            "evolution_interval_episodes", self._episode_returns.episodes, window=1
+        )
         return sources
 
     def get_state(

@@ -1,0 +1,622 @@
+"""`abmapper compare`: the paper's comparison (methods x environments x seeds) with one command.
+
+Every run trains one method on one environment with one seed from that method's tuned YAML
+(`tuned_examples/<method>/<env>.yaml`, `debug_tiny.yaml` for `tiny`), its `stop:` replaced by the
+sweep's budget (env steps or episodes, the same for every method) and its `seed` by the run's.
+All runs are trials of one Ray Tune experiment, so they spread over the cores of the machine or a
+cluster (each trial asks for what its algorithm needs). After training, a trial saves a checkpoint
+and evaluates the final policy on held-out episodes with `evaluation.evaluate` and
+`checkpoint_policy.CheckpointPolicy` (the same episodes for every method), then writes
+`OUT/runs/<run id>/result.json`. A rerun with the same `--out` skips every run that has its
+result file (an interrupted run starts again from scratch).
+
+Outputs in `OUT`:
+
+* `table.md`: success rate mean +- std over seeds per environment (rows) and method (columns),
+  the paper's Table next to each cell, then the training cost in agent-steps/s;
+* `curves.png`: training success rate (last 100 episodes) against env steps (or episodes), one
+  panel per environment, one line per method with a band of +- one std over seeds;
+* `runs.csv`: one row per run.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rllib_abmapper.env.config import ConfigError
+
+#: `--methods` name -> (Tune trainable, tuned_examples folder, column label), in the paper's order.
+METHODS: dict[str, tuple[str, str, str]] = {
+    "mapper": ("Mapper", "mapper", "Mapper"),
+    "mapper_attention": ("MapperAttention", "mapper_attention", "Mapper + attention"),
+    "mapper_bicnet": ("MapperBicNet", "mapper_bicnet", "Mapper + BicNet"),
+    "abmapper": ("ABMapper", "abmapper", "AB-Mapper"),
+}
+#: `--envs` name -> (tuned YAML file name, row label).
+ENVS: dict[str, tuple[str, str]] = {
+    "crowded_1": ("crowded_1.yaml", "crowded I"),
+    "crowded_2": ("crowded_2.yaml", "crowded II"),
+    "crowded_3": ("crowded_3.yaml", "crowded III"),
+    "non_crowded": ("non_crowded.yaml", "non-crowded"),
+    "tiny": ("debug_tiny.yaml", "tiny (not in the paper)"),
+}
+PAPER_ENVS = ("crowded_1", "crowded_2", "crowded_3", "non_crowded")
+#: The paper's Table "Comparison of success rate" (percent), SPEC section 1.
+PAPER_SUCCESS: dict[str, dict[str, float]] = {
+    "crowded_1": {"mapper": 2.50, "mapper_attention": 57.06, "mapper_bicnet": 69.22, "abmapper": 81.45},
+    "crowded_2": {"mapper": 45.87, "mapper_attention": 49.34, "mapper_bicnet": 62.36, "abmapper": 88.53},
+    "crowded_3": {"mapper": 21.86, "mapper_attention": 80.29, "mapper_bicnet": 72.36, "abmapper": 89.17},
+    "non_crowded": {"mapper": 81.56, "mapper_attention": 66.49, "mapper_bicnet": 82.53, "abmapper": 85.86},
+}  # fmt: skip
+#: `--budget-unit` -> the result key the budget stops on.
+BUDGET_KEYS = {
+    "env_steps": "num_env_steps_sampled_lifetime",
+    "episodes": "env_runners/num_episodes_lifetime",
+}
+#: Evaluation episode k of every run uses world seed EVAL_SEED + k (disjoint from training).
+EVAL_SEED = 1_000_000
+RESULT_FILE = "result.json"
+CSV_FIELDS = (
+    "run_id", "method", "env", "seed", "budget", "budget_unit", "iterations", "env_steps",
+    "episodes", "agent_steps", "train_s", "agent_steps_per_s", "train_success_rate",
+    "eval_success_rate", "eval_success_ci95", "eval_collision_rate", "eval_extra_time",
+    "eval_episodes", "eval_actions", "eval_s",
+)  # fmt: skip
+
+
+def default_tuned_dir() -> Path:
+    """`tuned_examples/` of the source checkout this package runs from."""
+    return Path(__file__).resolve().parent.parent / "tuned_examples"
+
+
+def _names(values: Sequence[str] | None, allowed: Sequence[str], flag: str) -> list[str]:
+    """Splits `a,b c` forms, keeps order, drops repeats; ConfigError lists the allowed names."""
+    out: list[str] = []
+    for value in values or []:
+        for name in str(value).split(","):
+            name = name.strip()
+            if not name:
+                continue
+            if name not in allowed:
+                raise ConfigError(f"{flag}: unknown name {name!r}; allowed: {', '.join(allowed)}")
+            if name not in out:
+                out.append(name)
+    if not out:
+        raise ConfigError(f"{flag}: give at least one of {', '.join(allowed)}")
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One training run of the sweep (everything a Tune trial needs, all plain data).
+
+    Attributes:
+        method: a `METHODS` key.
+        env: an `ENVS` key.
+        seed: the algorithm's seed (`config.seed`).
+        trainable: the Tune trainable name.
+        param_space: the trial dict (`tuned_yaml.build_param_space`), seed and env included.
+        env_config: the env config of training, reused for evaluation.
+        yaml_path: the tuned YAML it came from.
+    """
+
+    method: str
+    env: str
+    seed: int
+    trainable: str
+    param_space: dict[str, Any]
+    env_config: dict[str, Any]
+    yaml_path: str
+
+    @property
+    def run_id(self) -> str:
+        """`method__env__seedS`, the run's folder name."""
+        return f"{self.method}__{self.env}__seed{self.seed}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A checked sweep: the runs and the settings every run shares."""
+
+    runs: list[RunSpec]
+    budget: int
+    budget_unit: str
+    eval_episodes: int
+    greedy: bool
+    out: Path
+
+    def result_path(self, run: RunSpec) -> Path:
+        """Where the run's `result.json` goes."""
+        return self.out / "runs" / run.run_id / RESULT_FILE
+
+
+def plan_sweep(
+    methods: Sequence[str] | None,
+    envs: Sequence[str] | None,
+    seeds: Sequence[int | str] | None,
+    budget: int,
+    out: str | os.PathLike[str],
+    *,
+    budget_unit: str = "env_steps",
+    eval_episodes: int = 20,
+    greedy: bool = False,
+    tuned_dir: str | os.PathLike[str] | None = None,
+    num_cpus: float | None = None,
+) -> Sweep:
+    """Checks every name and value and every run's config, before any Ray worker starts.
+
+    Raises:
+        ConfigError: a bad name (the allowed ones listed), budget, seed or tuned YAML, or a run
+            that RLlib rejects or that needs more than `num_cpus`.
+    """
+    from rllib_abmapper import tuned_yaml
+
+    method_names = _names(methods or list(METHODS), list(METHODS), "--methods")
+    env_names = _names(envs or list(PAPER_ENVS), list(ENVS), "--envs")
+    seed_list: list[int] = []
+    for s in seeds if seeds is not None else [0, 1, 2]:
+        for part in str(s).split(","):
+            if not part.strip():
+                continue
+            try:
+                seed_list.append(int(part))
+            except ValueError:
+                raise ConfigError(f"--seeds: {part!r} is not an integer") from None
+    if not seed_list:
+        raise ConfigError("--seeds: give at least one integer seed")
+    if budget_unit not in BUDGET_KEYS:
+        raise ConfigError(f"--budget-unit: {budget_unit!r}; allowed: {', '.join(BUDGET_KEYS)}")
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget <= 0:
+        raise ConfigError(f"--budget: must be a positive integer ({budget_unit}), got {budget!r}")
+    if eval_episodes < 1:
+        raise ConfigError(f"--eval-episodes: must be >= 1, got {eval_episodes}")
+    root = Path(tuned_dir) if tuned_dir is not None else default_tuned_dir()
+    runs: list[RunSpec] = []
+    for method in method_names:
+        trainable, folder, _ = METHODS[method]
+        for env in env_names:
+            path = root / folder / ENVS[env][0]
+            if not path.is_file():
+                raise ConfigError(
+                    f"--tuned-dir: {path} does not exist (method {method}, env {env})"
+                )
+            exps = tuned_yaml.load_experiments(path)
+            exp = exps[0]
+            if exp.run != trainable:
+                raise ConfigError(f"{path}: run: {exp.run!r}, expected {trainable!r} for {method}")
+            for seed in seed_list:
+                trial = dataclasses.replace(
+                    exp,
+                    config={**exp.config, "seed": seed},
+                    stop={BUDGET_KEYS[budget_unit]: budget},
+                )
+                tuned_yaml.check_trials(trial, num_cpus=num_cpus)
+                space = tuned_yaml.build_param_space(trial)
+                runs.append(
+                    RunSpec(
+                        method=method,
+                        env=env,
+                        seed=seed,
+                        trainable=trainable,
+                        param_space=space,
+                        env_config=dict(exp.config.get("env_config") or {}),
+                        yaml_path=str(path),
+                    )
+                )
+    return Sweep(runs, budget, budget_unit, eval_episodes, greedy, Path(out).expanduser().resolve())
+
+
+def load_result(path: Path) -> dict[str, Any] | None:
+    """A run's result file, or None when it is missing or unreadable (the run is redone)."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def finished_runs(sweep: Sweep) -> dict[str, dict[str, Any]]:
+    """The results of runs already done, by run id.
+
+    Raises:
+        ConfigError: a result in `out` was made with another budget (mixing them would compare
+            methods on unequal budgets).
+    """
+    done = {}
+    for run in sweep.runs:
+        result = load_result(sweep.result_path(run))
+        if result is None:
+            continue
+        if (result.get("budget"), result.get("budget_unit")) != (sweep.budget, sweep.budget_unit):
+            raise ConfigError(
+                f"--out {sweep.out}: run {run.run_id} was trained with budget "
+                f"{result.get('budget')} {result.get('budget_unit')}, this sweep asks for "
+                f"{sweep.budget} {sweep.budget_unit}; use another --out or the same budget"
+            )
+        done[run.run_id] = result
+    return done
+
+
+# --------------------------------------------------------------------------- one trial
+
+
+def _get(result: dict[str, Any], path: str, default: Any = math.nan) -> Any:
+    value: Any = result
+    for part in path.split("/"):
+        if not isinstance(value, dict) or part not in value:
+            return default
+        value = value[part]
+    return value
+
+
+def _float(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
+    """Trains one run to its budget, saves and evaluates it, writes its result file.
+
+    Args:
+        spec: `RunSpec` fields plus `budget`, `budget_unit`, `eval_episodes`, `greedy`,
+            `result_path`.
+
+    Returns:
+        The result dict written to `result_path`.
+    """
+    import torch
+    from ray import tune
+    from ray.tune.registry import get_trainable_cls
+
+    import rllib_abmapper
+    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+    from rllib_abmapper.evaluation import evaluate
+
+    torch.set_num_threads(1)
+    rllib_abmapper.register()
+    result_path = Path(spec["result_path"])
+    run_dir = result_path.parent
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cls = get_trainable_cls(spec["trainable"])
+    config = cls.get_default_config().update_from_dict(spec["param_space"])
+    algo = config.build_algo()
+    curve: list[dict[str, float]] = []
+    train_s = 0.0
+    team_size = math.nan
+    try:
+        while True:
+            result = algo.train()
+            train_s += _float(result.get("time_this_iter_s"))
+            env_steps = _float(_get(result, BUDGET_KEYS["env_steps"]))
+            if math.isnan(env_steps):
+                env_steps = _float(_get(result, "env_runners/num_env_steps_sampled_lifetime"))
+            team_size = _float(_get(result, "env_runners/team_size", team_size))
+            point = {
+                "iteration": int(result["training_iteration"]),
+                "env_steps": env_steps,
+                "episodes": _float(_get(result, BUDGET_KEYS["episodes"])),
+                "success_rate": _float(_get(result, "env_runners/success_rate")),
+                "train_s": train_s,
+            }
+            curve.append(point)
+            tune.report({k: v for k, v in point.items() if math.isfinite(v)})
+            done_key = "env_steps" if spec["budget_unit"] == "env_steps" else "episodes"
+            if point[done_key] >= spec["budget"]:
+                break
+        checkpoint = algo.save_to_path(str(run_dir / "checkpoint"))
+    finally:
+        algo.stop()
+    start = time.perf_counter()
+    policy = CheckpointPolicy(checkpoint, greedy=spec["greedy"], seed=EVAL_SEED)
+    report = evaluate(spec["env_config"], policy, spec["eval_episodes"], EVAL_SEED)
+    summary = report.summary()
+    last = curve[-1]
+    agent_steps = last["env_steps"] * team_size
+    out = {
+        "run_id": spec["run_id"],
+        "method": spec["method"],
+        "env": spec["env"],
+        "seed": spec["seed"],
+        "budget": spec["budget"],
+        "budget_unit": spec["budget_unit"],
+        "iterations": last["iteration"],
+        "env_steps": last["env_steps"],
+        "episodes": last["episodes"],
+        "agent_steps": agent_steps,
+        "train_s": train_s,
+        "agent_steps_per_s": agent_steps / train_s if train_s > 0 else math.nan,
+        "train_success_rate": last["success_rate"],
+        "eval_success_rate": summary["success_rate"]["mean"],
+        "eval_success_ci95": summary["success_rate"]["ci95"],
+        "eval_collision_rate": summary["collision_rate"]["mean"],
+        "eval_extra_time": summary["extra_time"]["mean"],
+        "eval_episodes": spec["eval_episodes"],
+        "eval_actions": "greedy" if spec["greedy"] else "sampled",
+        "eval_s": time.perf_counter() - start,
+        "checkpoint": checkpoint,
+        "yaml": spec["yaml_path"],
+        "curve": curve,
+    }
+    tmp = result_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1, allow_nan=True))
+    os.replace(tmp, result_path)  # atomic: a result file is complete or absent
+    return out
+
+
+def _trial(config: dict[str, Any]) -> None:
+    """The Tune function trainable: one run of the sweep."""
+    out = train_and_evaluate(config["run"])
+    from ray import tune
+
+    tune.report({"eval_success_rate": out["eval_success_rate"]})
+
+
+def _trial_resources(config: dict[str, Any]) -> Any:
+    """The run's algorithm's own request (1 CPU for algorithm + local learner, 1 per runner)."""
+    from ray.tune.registry import get_trainable_cls
+
+    import rllib_abmapper
+
+    rllib_abmapper.register()
+    spec = config["run"]
+    return get_trainable_cls(spec["trainable"]).default_resource_request(spec["param_space"])
+
+
+def run_sweep(sweep: Sweep, *, address: str | None = None, num_cpus: int | None = None) -> int:
+    """Trains the runs that have no result yet, as trials of one Tune experiment.
+
+    Returns:
+        The number of runs that failed (no result file afterwards).
+    """
+    done = finished_runs(sweep)
+    todo = [r for r in sweep.runs if r.run_id not in done]
+    print(
+        f"abmapper compare: {len(sweep.runs)} runs, {len(done)} already done, {len(todo)} to "
+        f"train (budget {sweep.budget} {sweep.budget_unit} each) -> {sweep.out}",
+        flush=True,
+    )
+    if not todo:
+        return 0
+    import ray
+    import torch
+    from ray import tune
+
+    import rllib_abmapper
+
+    torch.set_num_threads(1)
+    if address:
+        ray.init(address=address)
+    else:
+        # "local": a fresh Ray of our own even when another `ray start` runs on this machine.
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False)
+    try:
+        rllib_abmapper.register()
+        specs = [
+            {
+                **dataclasses.asdict(r),
+                "run_id": r.run_id,
+                "budget": sweep.budget,
+                "budget_unit": sweep.budget_unit,
+                "eval_episodes": sweep.eval_episodes,
+                "greedy": sweep.greedy,
+                "result_path": str(sweep.result_path(r)),
+            }
+            for r in todo
+        ]
+        tuner = tune.Tuner(
+            tune.with_resources(_trial, _trial_resources),
+            param_space={"run": tune.grid_search(specs)},
+            run_config=tune.RunConfig(
+                name=f"compare-{time.strftime('%Y%m%d-%H%M%S')}",
+                storage_path=str(sweep.out / "tune"),
+                verbose=0,
+                failure_config=tune.FailureConfig(max_failures=0),
+            ),
+        )
+        grid = tuner.fit()
+        for result in grid:
+            if result.error is not None:
+                print(f"abmapper compare: a run failed: {result.error}", file=sys.stderr)
+    finally:
+        ray.shutdown()
+    return sum(1 for r in todo if load_result(sweep.result_path(r)) is None)
+
+
+# --------------------------------------------------------------------------- reports
+
+
+def _mean_std(values: list[float]) -> tuple[float, float, int]:
+    v = np.array([x for x in values if math.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return math.nan, math.nan, 0
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size)
+
+
+def format_table(sweep: Sweep, results: dict[str, dict[str, Any]]) -> str:
+    """The Markdown report: success table in the paper's layout, then agent-steps/s."""
+    methods = [m for m in METHODS if any(r.method == m for r in sweep.runs)]
+    envs = [e for e in ENVS if any(r.env == e for r in sweep.runs)]
+    seeds = sorted({r.seed for r in sweep.runs})
+    wall = sum(_float(r.get("train_s")) + _float(r.get("eval_s")) for r in results.values())
+    actions = "greedy" if sweep.greedy else "sampled"
+    lines = [
+        "# Comparison of success rate",
+        "",
+        (
+            f"Budget {sweep.budget} {sweep.budget_unit.replace('_', ' ')} per run, seeds "
+            f"{', '.join(map(str, seeds))}; each final policy evaluated on {sweep.eval_episodes} "
+            f"held-out episodes ({actions} actions). Cells: our success rate, mean +- std over "
+            f"seeds (n runs), and the paper's value. {len(results)} of {len(sweep.runs)} runs done; "
+            f"{wall:.0f} s of training and evaluation summed over runs."
+        ),
+        "",
+        "| env | " + " | ".join(METHODS[m][2] for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for env in envs:
+        cells = []
+        for m in methods:
+            vals = [
+                100.0 * _float(results[r.run_id]["eval_success_rate"])
+                for r in sweep.runs
+                if r.method == m and r.env == env and r.run_id in results
+            ]
+            mean, std, n = _mean_std(vals)
+            paper = PAPER_SUCCESS.get(env, {}).get(m)
+            ours = f"{mean:.1f} +- {std:.1f}% (n={n})" if n else "not run"
+            cells.append(ours + (f" / paper {paper:.2f}%" if paper is not None else ""))
+        lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## Training cost (agent-steps/s)",
+        "",
+        "Robot-steps sampled per second of training (sampling and updates), median over seeds.",
+        "",
+        "| env | " + " | ".join(METHODS[m][2] for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for env in envs:
+        cells = []
+        for m in methods:
+            vals = [
+                _float(results[r.run_id]["agent_steps_per_s"])
+                for r in sweep.runs
+                if r.method == m and r.env == env and r.run_id in results
+            ]
+            vals = [v for v in vals if math.isfinite(v)]
+            cells.append(f"{np.median(vals):,.0f}" if vals else "-")
+        lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, sweep: Sweep, results: dict[str, dict[str, Any]]) -> None:
+    """One row per finished run (`CSV_FIELDS`)."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        for run in sweep.runs:
+            if run.run_id in results:
+                writer.writerow(results[run.run_id])
+
+
+def plot_curves(path: Path, sweep: Sweep, results: dict[str, dict[str, Any]]) -> None:
+    """Training success rate per env (panels) and method (lines, +- std band over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    envs = [e for e in ENVS if any(r.env == e for r in sweep.runs)]
+    x_key = "env_steps" if sweep.budget_unit == "env_steps" else "episodes"
+    grid = np.linspace(0.0, float(sweep.budget), 60)
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        for m in METHODS:
+            ys = []
+            for r in sweep.runs:
+                if r.method != m or r.env != env or r.run_id not in results:
+                    continue
+                pts = [
+                    (p[x_key], p["success_rate"])
+                    for p in results[r.run_id]["curve"]
+                    if math.isfinite(_float(p.get(x_key)))
+                    and math.isfinite(_float(p.get("success_rate")))
+                ]
+                if not pts:
+                    continue
+                x, y = np.array(pts).T
+                # No value before the first finished episodes: the curve starts there.
+                ys.append(np.where(grid >= x[0], np.interp(grid, x, y), np.nan))
+            if not ys:
+                continue
+            stack = np.vstack(ys)
+            with np.errstate(all="ignore"):
+                mean = np.nanmean(stack, axis=0)
+                std = np.nanstd(stack, axis=0)
+            line = ax.plot(grid, mean, label=f"{METHODS[m][2]} ({len(ys)} seeds)")[0]
+            ax.fill_between(
+                grid,
+                np.clip(mean - std, 0, 1),
+                np.clip(mean + std, 0, 1),
+                color=line.get_color(),
+                alpha=0.2,
+            )
+        ax.set_title(ENVS[env][1])
+        ax.set_xlabel(x_key.replace("_", " "))
+        ax.set_ylabel("success rate (last 100 episodes)")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_reports(sweep: Sweep) -> dict[str, Path]:
+    """Writes `table.md`, `runs.csv` and `curves.png` from the result files in `sweep.out`."""
+    results = {
+        r.run_id: res for r in sweep.runs if (res := load_result(sweep.result_path(r))) is not None
+    }
+    sweep.out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "table": sweep.out / "table.md",
+        "csv": sweep.out / "runs.csv",
+        "curves": sweep.out / "curves.png",
+    }
+    paths["table"].write_text(format_table(sweep, results))
+    write_csv(paths["csv"], sweep, results)
+    plot_curves(paths["curves"], sweep, results)
+    return paths
+
+
+def compare(
+    methods: Sequence[str] | None,
+    envs: Sequence[str] | None,
+    seeds: Sequence[int | str] | None,
+    budget: int,
+    out: str | os.PathLike[str],
+    *,
+    budget_unit: str = "env_steps",
+    eval_episodes: int = 20,
+    greedy: bool = False,
+    tuned_dir: str | os.PathLike[str] | None = None,
+    address: str | None = None,
+    num_cpus: int | None = None,
+) -> int:
+    """Plans (checks), trains what is missing, writes the reports; returns failed run count."""
+    local_cpus = None if address else (num_cpus or os.cpu_count() or 1)
+    sweep = plan_sweep(
+        methods,
+        envs,
+        seeds,
+        budget,
+        out,
+        budget_unit=budget_unit,
+        eval_episodes=eval_episodes,
+        greedy=greedy,
+        tuned_dir=tuned_dir,
+        num_cpus=local_cpus,
+    )
+    start = time.perf_counter()
+    failed = run_sweep(sweep, address=address, num_cpus=num_cpus)
+    paths = write_reports(sweep)
+    print(paths["table"].read_text())
+    print(
+        f"wrote {paths['table']}, {paths['csv']}, {paths['curves']} "
+        f"({time.perf_counter() - start:.0f} s wall, {failed} failed runs)",
+        flush=True,
+    )
+    return failed

@@ -1,0 +1,25 @@
+# Expect: unmeasured at the time of writing (filled in below by the tiny runs); a smoke run of
+# Mapper on the 4-agent `tiny` scenario, 16 iterations, on a 2-core CPU machine.
+#   abmapper train tuned_examples/mapper/debug_tiny.yaml
+mapper-debug-tiny:
+  run: Mapper
+  env: abmapper_team
+  stop: {training_iteration: 16}
+  checkpoint_config: {checkpoint_frequency: 8, checkpoint_at_end: true, num_to_keep: 2}
+  config:
+    env_config: {scenario: tiny, rewards: {scale: 0.1}}
+    num_env_runners: 0
+    num_envs_per_env_runner: 4
+    seed: 1
+    # Paper (Liu et al. 2020): A2C, lr 3e-4, entropy 0.01, evolution every 100 episodes.
+    lr: 3.0e-4
+    entropy_coeff: 0.01
+    evolution_interval: 20
+    gamma: 0.99
+    lambda: 1.0
+    vf_loss_coeff: 0.5
+    # A2C: one gradient step on each whole train batch.
+    train_batch_size_per_learner: 1024
+    minibatch_size: null
+    num_epochs: 1
+    model_config: {encoder: light}
