@@ -31,6 +31,7 @@ from rllib_abmapper.algorithms.mapper.mapper_learner import (
     MapperTorchLearner,
 )
 from rllib_abmapper.algorithms.mapper.mapper_rl_module import (
+    MAPPER_ATTENTION_KEYS,
     MAPPER_BICNET_KEYS,
     MapperAttentionTorchRLModule,
     MapperBicNetTorchRLModule,
@@ -169,6 +170,7 @@ class MapperAttentionConfig(ABMapperConfig):
         errors = _evolution_errors(self)
         if errors:
             raise ConfigError("MapperAttention config: " + "; ".join(errors))
+        check_model_keys(self._model_config, MAPPER_ATTENTION_KEYS, "MapperAttention")
         super().validate()
 
 
