@@ -28,6 +28,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -543,7 +544,9 @@ def plot_curves(path: Path, sweep: Sweep, results: dict[str, dict[str, Any]]) ->
             if not ys:
                 continue
             stack = np.vstack(ys)
-            with np.errstate(all="ignore"):
+            with warnings.catch_warnings():
+                # Grid points before a seed's first finished episodes hold NaN.
+                warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(stack, axis=0)
                 std = np.nanstd(stack, axis=0)
             line = ax.plot(grid, mean, label=f"{METHODS[m][2]} ({len(ys)} seeds)")[0]
