@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from rllib_abmapper.registration import ALGORITHM_NAMES
 from rllib_abmapper.tuned_yaml import check_trials, load_experiments
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,12 +24,12 @@ def abmapper(*args, timeout=400):
     )
 
 
-@pytest.mark.parametrize("path", TUNED, ids=[p.name for p in TUNED])
+@pytest.mark.parametrize("path", TUNED, ids=[f"{p.parent.name}/{p.name}" for p in TUNED])
 def test_every_tuned_yaml_loads_and_validates(path):
     experiments = load_experiments(path)
     assert experiments
     for exp in experiments:
-        assert exp.run == "ABMapper"
+        assert exp.run in ALGORITHM_NAMES
         check_trials(exp, num_cpus=2)
         first = path.read_text().splitlines()[0]
         assert first.startswith("# Expect"), "each tuned YAML opens with what it reaches"
