@@ -164,7 +164,11 @@ def test_learner_evolution_copies_weights_and_adam_moments_of_the_best():
         if m.ndim:  # Adam's step counter is one scalar per tensor, shared by the agents
             assert torch.equal(now, m[torch.as_tensor(sources)])
     assert learner._episode_returns.episodes == 0  # a new interval starts
-    assert learner.get_state()["mapper_evolution"]["round"] == 1
+    # The evolution's round and running interval travel with the Learner's checkpoint state.
+    restored = build_learner(MapperConfig().training(evolution_interval=3).debugging(seed=7))
+    restored.set_state(learner.get_state())
+    assert restored._evolution_round == 1
+    assert torch.equal(restored.module["team"].unwrapped().evolved_parameters()[0], params[0])
 
 
 # ------------------------------------------------------------------ ablations: who sees whom
