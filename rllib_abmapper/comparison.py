@@ -477,7 +477,10 @@ def format_table(sweep: Sweep, results: dict[str, dict[str, Any]]) -> str:
             ]
             mean, std, n = _mean_std(vals)
             paper = PAPER_SUCCESS.get(env, {}).get(m)
-            ours = f"{mean:.1f} +- {std:.1f}% (n={n})" if n else "not run"
+            if n > 1:
+                ours = f"{mean:.1f} +- {std:.1f}% (n={n})"
+            else:  # one seed: no spread to show
+                ours = f"{mean:.1f}% (n={n})" if n else "not run"
             cells.append(ours + (f" / paper {paper:.2f}%" if paper is not None else ""))
         lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
     lines += [

@@ -70,8 +70,9 @@ def _grad_clip_errors(config: Any) -> list[str]:
 class MapperConfig(PPOConfig):
     """Config of Mapper: independent actor-critics, A2C, evolution every 100 episodes.
 
-    A2C here is PPO's sampling with one gradient step per train batch (`num_epochs: 1`,
-    `minibatch_size: null`) on the plain policy-gradient loss (no ratio, no clipping).
+    A2C here is PPO's sampling with every transition used in exactly one gradient step
+    (`num_epochs: 1`, minibatches of `minibatch_size` rows; `None` makes it one step per train
+    batch) on the plain policy-gradient loss (no ratio, no clipping).
 
     Example:
         >>> config = MapperConfig().environment(env_config={"scenario": "tiny"})
@@ -93,7 +94,7 @@ class MapperConfig(PPOConfig):
         self.vf_loss_coeff = 0.5
         self.use_kl_loss = False
         self.num_epochs = 1
-        self.minibatch_size = None
+        self.minibatch_size = 128
         self.train_batch_size_per_learner = 1024
 
     @override(PPOConfig)
