@@ -1,5 +1,8 @@
-# Expect: unmeasured at the time of writing (filled in below by the tiny runs); a smoke run of
-# Mapper on the 4-agent `tiny` scenario, 16 iterations, on a 2-core CPU machine.
+# Expect: no learning within these 16 iterations: env_runners/success_rate 0.14 at the end
+# (random play 0.11-0.18; held-out evaluation 13% +- 4 over 50 episodes), seed 1, measured with
+# `abmapper compare` on a 2-core CPU machine at load 11-17 (82 s of training). A2C with the
+# paper's lr 3e-4 and one network per agent learns far slower than the shared PPO of AB-Mapper
+# (0.94 on the same budget); a smoke test of the wiring, not a learning test.
 #   abmapper train tuned_examples/mapper/debug_tiny.yaml
 mapper-debug-tiny:
   run: Mapper
@@ -19,8 +22,7 @@ mapper-debug-tiny:
     lambda: 1.0
     vf_loss_coeff: 0.5
     # A2C-style: every transition is used in exactly one gradient step (one epoch, no ratio,
-    # no clipping), in minibatches of 128 rows; `minibatch_size: null` would make it one step
-    # per 1024-step batch, which did not learn `tiny` in 16 iterations (measured).
+    # no clipping), in minibatches of 128 rows (`minibatch_size: null`: one step per batch).
     train_batch_size_per_learner: 1024
     minibatch_size: 128
     num_epochs: 1

@@ -23,8 +23,7 @@ mapper-non-crowded:
     lambda: 1.0
     vf_loss_coeff: 0.5
     # A2C-style: every transition is used in exactly one gradient step (one epoch, no ratio,
-    # no clipping), in minibatches of 128 rows; `minibatch_size: null` would make it one step
-    # per 1024-step batch, which did not learn `tiny` in 16 iterations (measured).
+    # no clipping), in minibatches of 128 rows (`minibatch_size: null`: one step per batch).
     train_batch_size_per_learner: 1024
     minibatch_size: 128
     num_epochs: 1

@@ -1,5 +1,6 @@
-# Expect: unmeasured at the time of writing (filled in below by the tiny runs); a smoke run of
-# Mapper + attention on the 4-agent `tiny` scenario, 16 iterations, on a 2-core CPU machine.
+# Expect: env_runners/success_rate 0.13 -> 0.54 in 16 iterations (16k env steps), held-out
+# evaluation 65.5% +- 6.4 over 50 episodes, seed 1, measured with `abmapper compare` on a 2-core
+# CPU machine at load 11-17 (267 s of training); AB-Mapper reaches 0.94 on the same budget.
 #   abmapper train tuned_examples/mapper_attention/debug_tiny.yaml
 mapper-attention-debug-tiny:
   run: MapperAttention

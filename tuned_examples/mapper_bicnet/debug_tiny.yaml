@@ -1,5 +1,7 @@
-# Expect: unmeasured at the time of writing (filled in below by the tiny runs); a smoke run of
-# Mapper + BicNet on the 4-agent `tiny` scenario, 16 iterations, on a 2-core CPU machine.
+# Expect: no learning within these 16 iterations: env_runners/success_rate 0.15 at the end
+# (held-out evaluation 13% +- 4 over 50 episodes), seed 1, measured with `abmapper compare` on a
+# 2-core CPU machine at load 11-17 (300 s of training). The paper's single lr 4e-5 moves the
+# policy slowly; AB-Mapper (actor lr 3e-4) reaches 0.94 on the same budget.
 #   abmapper train tuned_examples/mapper_bicnet/debug_tiny.yaml
 mapper-bicnet-debug-tiny:
   run: MapperBicNet
