@@ -112,6 +112,33 @@ def test_bicnet_gradient_reaches_every_live_agent():
     assert touched.tolist() == [True, True, False, True, True]
 
 
+@pytest.mark.parametrize("kind", ["bigru", "bilstm"])
+def test_bicnet_equals_a_packed_bidirectional_net(kind):
+    # The two-net layout must compute exactly what a packed bidirectional GRU/LSTM computes.
+    from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+    torch.manual_seed(0)
+    net = BicNet(8, 4, kind)
+    ref = (torch.nn.GRU if kind == "bigru" else torch.nn.LSTM)(
+        8, 4, batch_first=True, bidirectional=True
+    )
+    with torch.no_grad():
+        for name, p in net.rnn.named_parameters():
+            getattr(ref, name).copy_(p)
+            getattr(ref, name + "_reverse").copy_(getattr(net.rnn_backward, name))
+    features = torch.randn(3, 7, 8)
+    alive = torch.rand(3, 7) > 0.4
+    alive[2] = True
+    lengths = alive.sum(1).clamp(min=1)
+    seq = torch.stack([torch.cat([f[a], f[~a]]) for f, a in zip(features, alive, strict=True)])
+    packed = pack_padded_sequence(seq, lengths, batch_first=True, enforce_sorted=False)
+    expected, _ = pad_packed_sequence(ref(packed)[0], batch_first=True, total_length=7)
+    out = net(features, alive, torch.zeros(3, 7, 2))
+    for b in range(3):
+        assert torch.allclose(out[b][alive[b]], expected[b, : int(alive[b].sum())], atol=1e-6)
+        assert torch.all(out[b][~alive[b]] == 0)
+
+
 def test_nearest_neighbours_match_brute_force():
     rng = np.random.default_rng(0)
     pos = rng.permutation(400)[:12]
@@ -136,8 +163,9 @@ def test_attention_support_is_exactly_the_z_nearest():
     alive = torch.ones(1, 5, dtype=torch.bool)
     features = torch.randn(1, 5, 8)
     actions = torch.tensor([[0, 1, 2, 3, 4]])
-    q, alpha = critic(features, actions, positions, alive)
+    q, alpha = critic(features, actions, positions, alive, need_weights=True)
     assert alpha.shape == (1, 5, 2, 2)
+    assert torch.allclose(alpha.sum(-1), torch.ones(1, 5, 2))  # all weight on the 2 nearest
     for far in (3, 4):
         f2, a2 = features.clone(), actions.clone()
         f2[0, far] += 5.0
@@ -334,3 +362,41 @@ def test_soft_update_moves_target_by_tau():
         target.weight.fill_(0.0)
     soft_update([(main, target)], tau=0.001)
     assert torch.allclose(target.weight, torch.full_like(target.weight, 0.001))
+
+
+def test_blocked_moves_are_masked_and_staying_never_is():
+    from rllib_abmapper.env.grid_map import action_deltas
+
+    module = make_module(3, mask_blocked_moves=True)
+    obs = team_obs(3)
+    obs["grid"][:, :, 0] = 0.0
+    r = V // 2
+    deltas = action_deltas(8)
+    obs["grid"][:, 1, 0, r + deltas[2, 0], r + deltas[2, 1]] = 1.0  # a wall on agent 1's move 2
+    obs["grid"][:, 2, 0] = 1.0  # agent 2 boxed in on every side (and its own cell marked)
+    with torch.no_grad():
+        probs = torch.softmax(module.actor_logits(obs), dim=-1)
+    assert torch.all(probs[:, 1, 2] == 0) and torch.all(probs[:, 1, [0, 1, 3]] > 0)
+    assert torch.all(probs[:, 0] > 0)  # nothing blocks agent 0
+    assert torch.allclose(probs[:, 2, 0], torch.ones(2))  # only staying is left
+    # Without the mask the same wall leaves the move possible.
+    free = make_module(3)
+    with torch.no_grad():
+        assert torch.all(torch.softmax(free.actor_logits(obs), dim=-1)[:, 1, 2] > 0)
+
+
+def test_blocked_move_mask_needs_the_default_observation():
+    obs = gym.spaces.Dict(
+        {
+            "grid": gym.spaces.Box(0, 1, (2, 3, V, V), np.float32),
+            "vector": gym.spaces.Box(-2, 2, (2, 3), np.float32),
+            "positions": gym.spaces.Box(0, 100, (2, 2), np.float32),
+            "alive": gym.spaces.Box(0, 1, (2,), np.float32),
+        }
+    )
+    with pytest.raises(ConfigError, match="mask_blocked_moves"):
+        ABMapperTorchRLModule(
+            observation_space=obs,
+            action_space=gym.spaces.MultiDiscrete([A] * 2),
+            model_config={"z_neighbours": 1, "mask_blocked_moves": True},
+        )

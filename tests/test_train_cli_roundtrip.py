@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from rllib_abmapper.registration import ALGORITHM_NAMES
 from rllib_abmapper.tuned_yaml import check_trials, load_experiments
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,12 +24,12 @@ def abmapper(*args, timeout=400):
     )
 
 
-@pytest.mark.parametrize("path", TUNED, ids=[p.name for p in TUNED])
+@pytest.mark.parametrize("path", TUNED, ids=[f"{p.parent.name}/{p.name}" for p in TUNED])
 def test_every_tuned_yaml_loads_and_validates(path):
     experiments = load_experiments(path)
     assert experiments
     for exp in experiments:
-        assert exp.run == "ABMapper"
+        assert exp.run in ALGORITHM_NAMES
         check_trials(exp, num_cpus=2)
         first = path.read_text().splitlines()[0]
         assert first.startswith("# Expect"), "each tuned YAML opens with what it reaches"
@@ -37,15 +38,25 @@ def test_every_tuned_yaml_loads_and_validates(path):
 @pytest.mark.slow
 def test_train_resume_evaluate_roundtrip(tmp_path):
     yaml_path = ROOT / "tuned_examples" / "abmapper" / "debug_tiny.yaml"
-    first = abmapper("train", yaml_path, "--stop-iters", 1, "--storage-path", tmp_path,
-                     "--num-cpus", 2)
+    first = abmapper(
+        "train", yaml_path, "--stop-iters", 1, "--storage-path", tmp_path, "--num-cpus", 2
+    )
     assert first.returncode == 0, first.stderr[-3000:]
     assert "iter 1 " in first.stdout
     experiment = tmp_path / "abmapper-debug-tiny"
     assert list(experiment.glob("*/checkpoint_000000"))
 
-    resumed = abmapper("train", yaml_path, "--resume", "--stop-iters", 2, "--storage-path",
-                       tmp_path, "--num-cpus", 2)
+    resumed = abmapper(
+        "train",
+        yaml_path,
+        "--resume",
+        "--stop-iters",
+        2,
+        "--storage-path",
+        tmp_path,
+        "--num-cpus",
+        2,
+    )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "iter 2 " in resumed.stdout and "iter 1 " not in resumed.stdout  # continued
 
