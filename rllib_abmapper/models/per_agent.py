@@ -123,11 +123,11 @@ def per_agent_mlp(num_agents: int, template: nn.Sequential) -> nn.Sequential:
 
 
 class PerAgentObservationEncoder(nn.Module):
-    """`N` independent copies of `ObservationEncoder` (`light` or `paper`), batched.
+    """`N` independent copies of `ObservationEncoder` (`mlp`, `light` or `paper`), batched.
 
     Args:
         num_agents: `N`.
-        kind: `"light"` or `"paper"` (see `models.encoders`).
+        kind: `"mlp"`, `"light"` or `"paper"` (see `models.encoders`).
         channels: window channels `C`.
         view: window side `V`.
         vector_dim: vector size `D`.
@@ -140,7 +140,11 @@ class PerAgentObservationEncoder(nn.Module):
         super().__init__()
         template = ObservationEncoder(kind, channels, view, vector_dim, hidden)
         self.num_agents, self.hidden = num_agents, hidden
-        self.trunk = per_agent_trunk(num_agents, template.trunk)
+        self.flat_input = not template.channels_last  # `mlp`: Flatten, then linear layers
+        if self.flat_input:
+            self.trunk = per_agent_mlp(num_agents, template.trunk[1:])
+        else:
+            self.trunk = per_agent_trunk(num_agents, template.trunk)
         self.grid_fc = per_agent_mlp(num_agents, template.grid_fc)
         self.vector_fc = per_agent_mlp(num_agents, template.vector_fc)
         self.out = per_agent_mlp(num_agents, template.out)
@@ -150,7 +154,10 @@ class PerAgentObservationEncoder(nn.Module):
         b, n = grid.shape[:2]
         if n != self.num_agents:
             raise ValueError(f"expected {self.num_agents} agents, got {n}")
-        flat = self.trunk(grid.reshape(b, n * grid.shape[2], *grid.shape[3:]))  # (B, N * F)
+        if self.flat_input:
+            flat = self.trunk(grid.reshape(b, n, -1))  # (B, N, C * V * V) -> (B, N, F)
+        else:  # (B, N * C, V, V), grouped by agent -> (B, N * F)
+            flat = self.trunk(grid.reshape(b, n * grid.shape[2], *grid.shape[3:]))
         g = self.grid_fc(flat.reshape(b, n, -1))  # (B, N, H)
         v = self.vector_fc(vector)
         return self.out(torch.cat([g, v], dim=-1))

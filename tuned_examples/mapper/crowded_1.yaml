@@ -27,4 +27,4 @@ mapper-crowded-1:
     train_batch_size_per_learner: 1024
     minibatch_size: 128
     num_epochs: 1
-    model_config: {encoder: light}
+    model_config: {encoder: mlp}

@@ -27,4 +27,4 @@ mapper-attention-crowded-3:
     train_batch_size_per_learner: 1024
     minibatch_size: 256
     num_epochs: 4
-    model_config: {z_neighbours: 15, encoder: light}
+    model_config: {z_neighbours: 15, encoder: mlp}

@@ -24,4 +24,4 @@ mapper-bicnet-crowded-1:
     train_batch_size_per_learner: 1024
     minibatch_size: 256
     num_epochs: 4
-    model_config: {communication: bigru, agent_order: index, encoder: light}
+    model_config: {communication: bigru, agent_order: index, encoder: mlp}

@@ -35,13 +35,13 @@ class MapperModelConfig(BaseModel):
     """`model_config` of `MapperTorchRLModule`.
 
     Attributes:
-        encoder: per-agent encoder layout, `light` or `paper` (`models.encoders`).
+        encoder: per-agent encoder layout, `mlp`, `light` or `paper` (`models.encoders`).
         hidden: per-agent feature size (64 in the paper).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    encoder: str = Field("light", pattern="^(light|paper)$")
+    encoder: str = Field("mlp", pattern="^(mlp|light|paper)$")
     hidden: int = Field(64, ge=8)
 
 
