@@ -5,6 +5,7 @@
     abmapper scenarios
     abmapper train tuned.yaml --stop-iters 10 [--resume]
     abmapper compare --methods mapper,abmapper --envs crowded_1 --seeds 0 1 2 --budget 200000
+    abmapper export CHECKPOINT policy.onnx
 
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
@@ -261,6 +262,28 @@ def _add_compare_parser(sub: Any) -> None:
     cp.set_defaults(func=cmd_compare)
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    """Exports the actor of a checkpoint to ONNX or TorchScript and checks it against the module."""
+    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+    from rllib_abmapper.export import check_export, export_actor
+
+    policy = CheckpointPolicy(args.checkpoint, greedy=True)
+    info = export_actor(policy.module, args.out)
+    print(
+        f"wrote {args.out} ({info['format']}) from {policy.module_dir}: inputs grid "
+        f"(B, {', '.join(map(str, info['grid_shape']))}), vector (B, {info['num_agents']}, "
+        f"{info['vector_dim']}), positions (B, {info['num_agents']}, 2), alive "
+        f"(B, {info['num_agents']}); outputs logits (B, {info['num_agents']}, "
+        f"{info['num_actions']}), actions (B, {info['num_agents']})"
+    )
+    mismatches, diff = check_export(policy.module, args.out)
+    print(
+        f"checked against the RLlib module on 16 team observations: {mismatches} greedy actions "
+        f"differ, largest logit difference {diff:.2e}"
+    )
+    return 1 if mismatches else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `abmapper`."""
     parser = argparse.ArgumentParser(prog="abmapper", description=__doc__.split("\n")[0])
@@ -317,6 +340,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.set_defaults(func=cmd_train)
     _add_compare_parser(sub)
+
+    ex = sub.add_parser(
+        "export",
+        help="export a trained actor to ONNX (.onnx) or TorchScript (.pt) for inference",
+    )
+    ex.add_argument(
+        "checkpoint", help="a checkpoint (or trial/experiment folder) of `abmapper train`"
+    )
+    ex.add_argument("out", help="output file: .onnx (onnxruntime) or .pt (torch.jit.load)")
+    ex.set_defaults(func=cmd_export)
     return parser
 
 

@@ -1,0 +1,180 @@
+"""`abmapper export`: the exported actor (ONNX, TorchScript) acts as the RLlib module does."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import ray
+import torch
+
+import rllib_abmapper
+from rllib_abmapper import cli
+from rllib_abmapper.algorithms.abmapper import ABMapperConfig
+from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
+from rllib_abmapper.examples import deploy_onnx
+from rllib_abmapper.export import ExportedActor, example_inputs, export_actor
+from rllib_abmapper.multi_agent_envs import team_observation
+
+
+def module_for(n=6, channels=5, view=15, vector=5, actions=9, **model_config):
+    torch.manual_seed(0)
+    obs = gym.spaces.Dict(
+        {
+            "grid": gym.spaces.Box(0, 1, (n, channels, view, view), np.float32),
+            "vector": gym.spaces.Box(-1, 1, (n, vector), np.float32),
+            "positions": gym.spaces.Box(0, 30, (n, 2), np.float32),
+            "alive": gym.spaces.Box(0, 1, (n,), np.float32),
+        }
+    )
+    module = ABMapperTorchRLModule(
+        observation_space=obs,
+        action_space=gym.spaces.MultiDiscrete([actions] * n),
+        inference_only=True,
+        model_config=model_config,
+    )
+    return module.eval()
+
+
+def assert_same_greedy(module, exported, batch, seed):
+    grid, vector, positions, alive = example_inputs(module, batch=batch, seed=seed)
+    alive[0, 1:3] = 0.0  # some agents not alive in the first row
+    obs = {"grid": grid, "vector": vector, "positions": positions, "alive": alive}
+    with torch.no_grad():
+        reference = module.actor_logits(obs).numpy()
+    logits, actions = exported({k: v.numpy() for k, v in obs.items()})
+    live = alive.numpy() > 0.5
+    assert logits.shape == reference.shape and actions.shape == live.shape
+    np.testing.assert_allclose(logits[live], reference[live], atol=1e-5)
+    assert (actions[live] == reference.argmax(-1)[live]).all()
+    assert (actions[~live] == 0).all()
+
+
+@pytest.mark.parametrize(
+    ("suffix", "model_config"),
+    [
+        (".onnx", {}),
+        (".onnx", {"communication": "bilstm", "agent_order": "spatial", "encoder": "mlp"}),
+        (".pt", {}),
+        (".pt", {"communication": "bilstm", "agent_order": "spatial"}),
+        (".pt", {"communication": "none", "encoder": "paper"}),
+    ],
+)
+def test_exported_actor_equals_module_with_dynamic_batch(tmp_path, suffix, model_config):
+    module = module_for(**model_config)
+    path = tmp_path / f"actor{suffix}"
+    info = export_actor(module, path)
+    assert info["grid_shape"] == [6, 5, 15, 15] and info["num_actions"] == 9
+    exported = ExportedActor(path)
+    assert exported.meta["num_agents"] == 6
+    for batch in (1, 5):  # the batch axis is free, whatever batch it was traced with
+        assert_same_greedy(module, exported, batch, seed=batch)
+
+
+def test_export_errors_name_the_problem(tmp_path):
+    module = module_for(n=3)
+    with pytest.raises(ConfigError, match=r"must end in one of \['.onnx', '.pt'\]"):
+        export_actor(module, tmp_path / "actor.zip")
+    with pytest.raises(ConfigError, match="does not exist"):
+        ExportedActor(tmp_path / "missing.onnx")
+    export_actor(module, tmp_path / "actor.pt")
+    exported = ExportedActor(tmp_path / "actor.pt")
+    wrong = {
+        k: v.numpy()
+        for k, v in zip(
+            ("grid", "vector", "positions", "alive"),
+            example_inputs(module_for(n=4), batch=1),
+            strict=True,
+        )
+    }
+    with pytest.raises(ConfigError, match=r"grid of shape \(4, 5, 15, 15\).*trained on \(3, 5"):
+        exported(wrong)
+    assert cli.main(["export", str(tmp_path / "nowhere"), str(tmp_path / "a.onnx")]) == 2
+
+
+# -- a real checkpoint ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    torch.set_num_threads(1)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    rllib_abmapper.register()
+    # debug_tiny.yaml's settings with a smaller batch: one real iteration, then RLlib's save.
+    config = (
+        ABMapperConfig()
+        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=4)
+        .training(
+            actor_lr=3e-4,
+            critic_lr=1e-3,
+            train_batch_size_per_learner=256,
+            minibatch_size=128,
+            num_epochs=1,
+        )
+        .debugging(seed=1)
+    )
+    algo = config.build_algo()
+    try:
+        algo.train()
+        path = algo.save(str(tmp_path_factory.mktemp("ckpt"))).checkpoint.path
+    finally:
+        algo.stop()
+        ray.shutdown()
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("suffix", [".onnx", ".pt"])
+def test_cli_export_acts_like_the_checkpoint_on_real_episodes(
+    tiny_checkpoint, tmp_path, capsys, suffix
+):
+    out = tmp_path / f"policy{suffix}"
+    assert cli.main(["export", tiny_checkpoint, str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "0 greedy actions differ" in printed and "(B, 4, " in printed
+
+    exported = ExportedActor(out)
+    reference = CheckpointPolicy(tiny_checkpoint, greedy=True)  # what `abmapper evaluate` runs
+    world = GridWorld({"scenario": "tiny"})
+    steps = finished_steps = 0
+    for episode in range(4):
+        grid, vector = world.reset(seed=episode)
+        while not world.episode_over:
+            obs = {k: v[None] for k, v in team_observation(world, grid, vector).items()}
+            alive = world.status == ACTIVE
+            _, actions = exported(obs)
+            expected = reference.act(world)
+            assert (actions[0][alive] == expected[alive]).all()
+            assert (actions[0][~alive] == 0).all()
+            finished_steps += int((~alive).any())
+            # The same observation with agent 0 taken out: the others' messages change.
+            obs["alive"][0, 0] = 0.0
+            _, masked = exported(obs)
+            with torch.no_grad():
+                logits = reference.module.actor_logits(
+                    {k: torch.from_numpy(v) for k, v in obs.items()}
+                )
+            live = obs["alive"][0] > 0.5
+            assert (masked[0][live] == logits[0].argmax(-1).numpy()[live]).all()
+            out = world.step(actions[0])
+            grid, vector = out.grid, out.vector
+            steps += 1
+    assert steps > 10 and finished_steps > 0  # real episodes, some with finished robots
+
+
+@pytest.mark.slow
+def test_deploy_example_runs_episodes_with_the_exported_file(tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "policy.onnx"
+    assert cli.main(["export", tiny_checkpoint, str(out)]) == 0
+    actor = ExportedActor(out)
+    results = deploy_onnx.run_episodes(actor, {"scenario": "tiny"}, episodes=3)
+    assert len(results) == 3 and all(0.0 <= r["success_rate"] <= 1.0 for r in results)
+    # Same greedy policy, same seeds: the same episodes as `abmapper evaluate --greedy`.
+    from rllib_abmapper.evaluation import evaluate
+
+    report = evaluate({"scenario": "tiny"}, CheckpointPolicy(tiny_checkpoint, greedy=True), 3, 0)
+    assert [r["success_rate"] for r in results] == [e["success_rate"] for e in report.episodes]
+    assert deploy_onnx.main([str(out), "--episodes", "2"]) == 0
+    assert "success rate" in capsys.readouterr().out
