@@ -163,12 +163,15 @@ class ExportedActor:
 
     Args:
         path: a file written by `export_actor`.
+        threads: CPU threads of the runtime. One by default: a team step is a small batch,
+            and on a shared 2-core machine two torch threads made 100 tiny episodes take 54 s
+            instead of 4 s.
 
     Attributes:
         meta: the shapes stored with the file (`num_agents`, `grid_shape`, ...).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, threads: int = 1):
         path = Path(path)
         if path.suffix not in FORMATS:
             raise ConfigError(f"exported actor: {path} must end in one of {sorted(FORMATS)}")
@@ -183,11 +186,14 @@ class ExportedActor:
                 for p in onnx.load(str(path), load_external_data=False).metadata_props
             }
             self.meta = json.loads(props.get("abmapper", "{}"))
+            options = onnxruntime.SessionOptions()
+            options.intra_op_num_threads = options.inter_op_num_threads = threads
             self._session = onnxruntime.InferenceSession(
-                str(path), providers=["CPUExecutionProvider"]
+                str(path), options, providers=["CPUExecutionProvider"]
             )
             self._script = None
         else:
+            torch.set_num_threads(threads)  # process-wide, as `CheckpointPolicy` does
             extra = {"abmapper.json": ""}
             self._script = torch.jit.load(str(path), _extra_files=extra)
             self.meta = json.loads(extra["abmapper.json"] or "{}")
