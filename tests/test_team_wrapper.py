@@ -21,8 +21,21 @@ from rllib_abmapper.examples.join_leave_grid import JoinLeaveGridEnv
 from rllib_abmapper.team_wrapper import TEAM_AGENT_ID, TeamWrapper, register_team_env
 
 
+class RecordingPettingZooEnv(ParallelPettingZooEnv):
+    """RLlib's PettingZoo wrapper that keeps the last raw observations and infos it returned."""
+
+    def reset(self, *, seed=None, options=None):
+        self.last_obs, self.last_infos = super().reset(seed=seed, options=options)
+        return self.last_obs, self.last_infos
+
+    def step(self, action_dict):
+        out = super().step(action_dict)
+        self.last_obs, self.last_infos = out[0], out[4]
+        return out
+
+
 def wrapped(**env_kwargs):
-    return TeamWrapper(ParallelPettingZooEnv(JoinLeaveGridEnv(**env_kwargs)))
+    return TeamWrapper(RecordingPettingZooEnv(JoinLeaveGridEnv(**env_kwargs)))
 
 
 class ImageEnv(MultiAgentEnv):
@@ -36,8 +49,8 @@ class ImageEnv(MultiAgentEnv):
         self.action_spaces = dict.fromkeys(obs_spaces, action_space or gym.spaces.Discrete(3))
 
     def reset(self, *, seed=None, options=None):
-        obs = {aid: space.sample() for aid, space in self.observation_spaces.items()}
-        return obs, {}
+        self.last_obs = {aid: space.sample() for aid, space in self.observation_spaces.items()}
+        return self.last_obs, {}
 
 
 # -- the example env -----------------------------------------------------------------------------
@@ -99,13 +112,12 @@ def test_wrapper_observations_and_alive_padding_over_an_episode():
         alive = team["alive"] > 0.5
         # Alive rows are exactly the robots on the grid, in possible_agents order.
         assert [inner.possible_agents[i] for i in np.flatnonzero(alive)] == inner.agents
-        rows = np.flatnonzero(alive)
-        # Each live row is that robot's image, channels first and scaled by 1/255 ...
-        windows = inner._observe(rows)
-        for i in rows:
-            expected = windows[inner.possible_agents[i]].transpose(2, 0, 1) / 255.0
-            np.testing.assert_allclose(team["grid"][i], expected)
-            np.testing.assert_array_equal(team["positions"][i], inner.pos[i])
+        # Each row of a robot in the step is its image, channels first and scaled by 1/255 ...
+        raw, raw_infos = env.env.last_obs, env.env.last_infos
+        for agent_id, image in raw.items():
+            i = inner.possible_agents.index(agent_id)
+            np.testing.assert_allclose(team["grid"][i], image.transpose(2, 0, 1) / 255.0)
+            np.testing.assert_array_equal(team["positions"][i], raw_infos[agent_id]["position"])
         # ... robots that finished at this step keep their final image (alive 0), and the
         # padded rows (not joined yet, or gone before) are zeros.
         finished_now = (previous_alive > 0.5) & ~alive
@@ -135,27 +147,29 @@ def test_wrapper_observations_and_alive_padding_over_an_episode():
 
 
 def test_image_layouts_and_square_padding():
-    chw = ImageEnv({"a": gym.spaces.Box(0.0, 2.0, (2, 4, 4), np.float32)})
+    box = gym.spaces.Box(0.0, 2.0, (2, 4, 4), np.float32)
+    chw = ImageEnv({"a": box, "b": box})
     env = TeamWrapper(chw)
-    obs, _ = chw.reset()
-    team = env._team_obs(obs, {}, {}, {})[0]
+    team = env.reset()[0][TEAM_AGENT_ID]
     assert env.layout == "chw"
-    np.testing.assert_allclose(team["grid"][0], obs["a"] / 2.0, rtol=1e-6)
+    np.testing.assert_allclose(team["grid"][0], chw.last_obs["a"] / 2.0, rtol=1e-6)
+    np.testing.assert_allclose(team["grid"][1], chw.last_obs["b"] / 2.0, rtol=1e-6)
+    # Without positions in the infos, agent i sits at (0, i).
+    np.testing.assert_array_equal(team["positions"], [[0.0, 0.0], [0.0, 1.0]])
 
     # (H, W) -> one channel; 3 x 5 is zero-padded to 5 x 5, centred.
     hw = ImageEnv({"a": gym.spaces.Box(0, 255, (3, 5), np.uint8)})
     env = TeamWrapper(hw)
     assert env.observation_spaces[TEAM_AGENT_ID]["grid"].shape == (1, 1, 5, 5)
-    obs, _ = hw.reset()
-    grid = env._team_obs(obs, {}, {}, {})[0]["grid"][0, 0]
-    np.testing.assert_allclose(grid[1:4], obs["a"] / 255.0, rtol=1e-6)
+    grid = env.reset()[0][TEAM_AGENT_ID]["grid"][0, 0]
+    np.testing.assert_allclose(grid[1:4], hw.last_obs["a"] / 255.0, rtol=1e-6)
     assert not grid[0].any() and not grid[4].any()
 
     # Unbounded images pass through unscaled.
     free = ImageEnv({"a": gym.spaces.Box(-np.inf, np.inf, (4, 4, 1), np.float32)})
     env = TeamWrapper(free)
-    obs, _ = free.reset()
-    np.testing.assert_array_equal(env._team_obs(obs, {}, {}, {})[0]["grid"][0, 0], obs["a"][..., 0])
+    grid = env.reset()[0][TEAM_AGENT_ID]["grid"][0, 0]
+    np.testing.assert_array_equal(grid, free.last_obs["a"][..., 0])
 
     # A cube does not tell its channel axis; the layout argument does.
     cube = ImageEnv({"a": gym.spaces.Box(0.0, 1.0, (4, 4, 4), np.float32)})
