@@ -146,6 +146,19 @@ def test_wrapper_observations_and_alive_padding_over_an_episode():
     assert joins > 0  # robots joined mid-episode into padded rows
 
 
+def test_wrapped_episodes_end_at_the_env_limit():
+    env = wrapped(seed=0)
+    limit = env.env.par_env.max_steps
+    rng = np.random.default_rng(0)
+    for episode in range(30):
+        env.reset(seed=episode)
+        for step in range(1, limit + 2):  # noqa: B007 (the count is the episode length)
+            _, _, terminated, truncated, _ = env.step({TEAM_AGENT_ID: rng.integers(5, size=6)})
+            if terminated["__all__"] or truncated["__all__"]:
+                break
+        assert step <= limit, f"episode {episode} ran past the env's {limit} steps"
+
+
 def test_image_layouts_and_square_padding():
     box = gym.spaces.Box(0.0, 2.0, (2, 4, 4), np.float32)
     chw = ImageEnv({"a": box, "b": box})

@@ -19,7 +19,8 @@ its alive mask. It is written against PettingZoo's parallel API (and passes
   stays (so robots never swap or overlap).
 * Rewards: -0.02 per step, -0.1 more for a failed move, +1 on arrival.
 * Ends: a robot on its goal is terminated and leaves; at `max_steps` every robot still present
-  is truncated. Infos give each robot's `position` (row, col).
+  is truncated (one that arrives at that step is both). Infos give each robot's `position`
+  (row, col).
 """
 
 from __future__ import annotations
@@ -170,7 +171,9 @@ class JoinLeaveGridEnv(ParallelEnv):
         obs = self._observe(reported)
         reward_of = dict(zip(ids, np.where(active, rewards, 0.0)[reported].tolist(), strict=True))
         terminated = dict(zip(ids, arrived[reported].tolist(), strict=True))
-        truncated = {agent_id: over and not terminated[agent_id] for agent_id in ids}
+        # At the limit every robot reported is truncated, also one arriving at that very step
+        # (terminated too): RLlib's ParallelPettingZooEnv ends an episode only when all are.
+        truncated = dict.fromkeys(ids, over)
         if over:
             self.state[self.state == ACTIVE] = FINISHED
         self.agents = self._ids(self.state == ACTIVE)
