@@ -1,8 +1,8 @@
 """Export a trained ABMapper actor for inference without Ray: ONNX (`.onnx`) or TorchScript (`.pt`).
 
 `abmapper export CHECKPOINT out.onnx` loads the RLModule of a checkpoint (as `abmapper
-evaluate` does, `checkpoint_policy`), keeps the inference path only (encoder, BicNet, logits) and
-writes it with inputs and outputs
+evaluate` does, `checkpoint_policy`), traces its actor only (`actor_logits`: encoder, BicNet,
+logits) and writes it with inputs and outputs
 
 * inputs: `grid (B, N, C, V, V)`, `vector (B, N, D)`, `positions (B, N, 2)`, `alive (B, N)`, all
   float32 (the team observation of `TeamMAPFEnv` / `TeamWrapper` with a batch axis); `B` is
@@ -35,17 +35,19 @@ FORMATS = {".onnx": "onnx", ".pt": "torchscript"}
 
 
 class ExportableActor(nn.Module):
-    """The inference path of an `ABMapperTorchRLModule`: encoder -> BicNet -> logits, greedy.
+    """The inference path of an `ABMapperTorchRLModule` with positional inputs and greedy actions.
+
+    It calls the module's own `actor_logits` (encoder -> BicNet -> logits, plus any logit mask
+    the module config enables), so the exported graph is the module's actor, not a copy of it;
+    the critic is never run and so never exported.
 
     Args:
-        module: a trained ABMapper RLModule (inference-only or full; the critic is not used).
+        module: a trained ABMapper RLModule (inference-only or full).
     """
 
     def __init__(self, module: nn.Module):
         super().__init__()
-        self.encoder = module.actor_encoder
-        self.bicnet = module.bicnet
-        self.pi = module.pi
+        self.module = module
         self.num_agents, self.num_actions = module.num_agents, module.num_actions
 
     def forward(
@@ -56,10 +58,9 @@ class ExportableActor(nn.Module):
         alive: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Team observation `(B, N, ...)` -> `(B, N, A)` logits and `(B, N)` greedy actions."""
+        obs = {"grid": grid, "vector": vector, "positions": positions, "alive": alive}
+        logits = self.module.actor_logits(obs)  # (B, N, A)
         live = alive > 0.5
-        features = self.encoder.encode_agents(grid, vector)  # (B, N, H)
-        messages = self.bicnet(features, live, positions)  # (B, N, 2 * rnn_hidden)
-        logits = self.pi(torch.cat([features, messages], dim=-1))  # (B, N, A)
         actions = torch.where(live, logits.argmax(dim=-1), torch.zeros_like(live, dtype=torch.long))
         return logits, actions
 

@@ -59,6 +59,8 @@ def assert_same_greedy(module, exported, batch, seed):
         (".pt", {}),
         (".pt", {"communication": "bilstm", "agent_order": "spatial"}),
         (".pt", {"communication": "none", "encoder": "paper"}),
+        (".onnx", {"encoder": "light", "mask_blocked_moves": True}),
+        (".pt", {"mask_blocked_moves": True}),
     ],
 )
 def test_exported_actor_equals_module_with_dynamic_batch(tmp_path, suffix, model_config):
