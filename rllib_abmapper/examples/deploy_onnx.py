@@ -3,7 +3,8 @@
     abmapper export results/abmapper-debug-tiny policy.onnx
     python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 20
 
-Inference needs no Ray runtime and no RLlib: the world is the numpy core (`GridWorld`), its
+Inference starts no Ray and calls no RLlib (importing the package still imports `ray`, whose
+Tune registry it fills): the world is the numpy core (`GridWorld`), its
 observations go into the team form (`team_observation`) with a batch axis of 1, and each robot
 takes the greedy action of the exported file (robots that finished get 0, which the world
 ignores).
