@@ -1,8 +1,9 @@
-# Expect: env_runners/success_rate about 0.89 after 25 min (78 iterations, 80k env steps) on a
-# 2-core CPU machine (one unseeded run, stopped at 25 of the 60 minutes below; held-out
-# evaluation of its checkpoint: 87.1% with sampled actions, 76.6% greedy).
-# The paper's AB-Mapper reaches 81.45% here, our LRA* baseline 96.7%; not tuned further yet.
-# The paper's own values are kept in comments; the settings below are the ones being tuned.
+# Expect: env_runners/success_rate about 0.90 after 15 min (43 iterations, 44k env steps) on a
+# 2-core CPU machine at load 5-20 (one unseeded run, stopped at 15 of the 60 minutes below);
+# its checkpoint on 100 episodes of an unseen map (map_seed 100): 87.3% sampled, 76.4% greedy.
+# Adding model_config.mask_blocked_moves: true (not in the paper): 0.91 after 18 iterations,
+# 89.6% / 78.8% held out. The paper's AB-Mapper reaches 81.45% here, our LRA* 95.9% on the same
+# episodes. The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/crowded_1.yaml
 abmapper-crowded-1:
   run: ABMapper

@@ -1,5 +1,7 @@
-# Expect: not tuned yet. The paper's AB-Mapper reaches 88.53% here and our LRA* baseline 94.3%
-# (README, Results). Measured so far on a 2-core CPU machine: see the README's AB-Mapper section.
+# Expect: NOT learned yet. With these settings the policy collapsed to staying (success 0.000,
+# collision rate 0.04 after 16 iterations, 2-core CPU machine, load about 10); agent and
+# dynamic collisions at -0.1 instead of -0.25, entropy 0.02 and mask_blocked_moves did not help
+# within 12 iterations (success 0.003). The paper's AB-Mapper reaches 88.53% here and our LRA* 94.3% (README).
 # The paper's own values are kept in comments; the settings below are the ones being tuned.
 #   abmapper train tuned_examples/abmapper/crowded_2.yaml
 abmapper-crowded-2:

@@ -1,5 +1,7 @@
-# Expect: not tuned yet. The paper's AB-Mapper reaches 85.86% here and our LRA* baseline 99.4%
-# (README, Results). Measured so far on a 2-core CPU machine: see the README's AB-Mapper section.
+# Expect: env_runners/success_rate about 0.97 after 20 min (22 iterations, 23k env steps) on a
+# 2-core CPU machine at load 6-19 (one unseeded run, stopped at 20 of the 60 minutes below);
+# its checkpoint on 100 episodes of an unseen map (map_seed 100): 96.5% sampled, 86.4% greedy.
+# The paper's AB-Mapper reaches 85.86% here, our LRA* 99.5% on the same episodes.
 # The paper's own values are kept in comments; the settings below are the ones being tuned.
 #   abmapper train tuned_examples/abmapper/non_crowded.yaml
 abmapper-non-crowded:
