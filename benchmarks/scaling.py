@@ -33,9 +33,7 @@ def median_rate(
     scenario: str, runners: int, envs: int, repeats: int, batch: int
 ) -> tuple[float, float, float]:
     """(median, min, max) sampling agent-steps/s of one setting, after one warm-up call."""
-    config = abmapper_config(scenario, runners, batch, "light").env_runners(
-        num_envs_per_env_runner=envs
-    )
+    config = abmapper_config(scenario, runners, batch, "mlp", epochs=1, envs=envs)
     agents = make_env_config({"scenario": scenario}).num_agents
     algo = config.build_algo()
     try:
