@@ -506,3 +506,16 @@ def test_eight_connected_has_nine_actions():
     assert world.num_actions == 9
     with pytest.raises(ValueError, match="actions"):
         act(world, 9)
+
+
+def test_progress_term_pays_distance_gained_and_charges_distance_lost():
+    rewards = {"off_route_lambda": 0.0, "progress": 0.2}
+    world = scripted(open_map(5, 5), [[2, 1]], [[2, 4]], rewards=rewards)
+    assert act(world, RIGHT).rewards.tolist() == approx([MOVE + 0.2])  # 3 -> 2 cells to go
+    world = scripted(open_map(5, 5), [[2, 1]], [[2, 4]], rewards=rewards)
+    assert act(world, LEFT).rewards.tolist() == approx([MOVE - 0.2])  # 3 -> 4
+    world = scripted(open_map(5, 5), [[2, 1]], [[2, 4]], rewards=rewards)
+    assert act(world, UP).rewards.tolist() == approx([MOVE])  # 8-connected: still 3 to go
+    # Off by default (the paper has no such term).
+    world = scripted(open_map(5, 5), [[2, 1]], [[2, 4]], rewards={"off_route_lambda": 0.0})
+    assert act(world, RIGHT).rewards.tolist() == approx([MOVE])

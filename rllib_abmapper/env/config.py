@@ -24,7 +24,10 @@ class RewardConfig(BaseModel):
     A unit's reward in one step is the action cost (`move` or `stay`), plus the collision penalty of
     a failed move, minus `off_route_lambda` times the distance from the new cell to the nearest cell
     of the guidance path shown at the previous step, plus `oscillation` when the agent moves back to
-    the cell it held two steps ago, plus `goal` on arrival; all multiplied by `scale`.
+    the cell it held two steps ago, plus `goal` on arrival, plus `progress` times the shortest-path
+    distance to the goal gained in the step (not in the paper; 0 by default: a potential-based
+    shaping term that pays for getting closer and charges for backing off); all multiplied by
+    `scale`.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -37,6 +40,7 @@ class RewardConfig(BaseModel):
     goal: float = 30.0
     oscillation: float = -0.3
     off_route_lambda: float = Field(0.3, ge=0.0)
+    progress: float = Field(0.0, ge=0.0)
     scale: float = Field(1.0, gt=0.0)
 
 

@@ -292,6 +292,9 @@ class GridWorld:
         reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
         reached = active & (new_pos == self.goals)
         reward += reached * rw.goal
+        if rw.progress:
+            gained = self.oracle.dist[self.slots, pos] - self.oracle.dist[self.slots, new_pos]
+            reward += rw.progress * gained
         reward = np.where(active, reward * rw.scale, 0.0).astype(np.float32)
 
         self.collisions[0] += static_hit
