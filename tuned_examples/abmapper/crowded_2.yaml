@@ -1,7 +1,9 @@
-# Expect: NOT learned yet. With these settings the policy collapsed to staying (success 0.000,
-# collision rate 0.04 after 16 iterations, 2-core CPU machine, load about 10); agent and
-# dynamic collisions at -0.1 instead of -0.25, entropy 0.02 and mask_blocked_moves did not help
-# within 12 iterations (success 0.003). The paper's AB-Mapper reaches 88.53% here and our LRA* 94.3% (README).
+# Expect: env_runners/success_rate about 0.77 after 50 iterations (51k env steps, 7 min of
+# training at load 2-4) on a 2-core CPU machine (one unseeded run); its iteration-50 checkpoint
+# on 100 episodes of an unseen map (map_seed 100): 77.1% sampled, 61.7% greedy; it stays at
+# 0.70-0.79 up to iteration 65. The paper's AB-Mapper reaches 88.53% here, our LRA* 94.9% on the same
+# episodes. Without `progress` (the paper's rewards) it collapsed to staying (success 0.000
+# after 16 iterations), also with collision penalties -0.1 or 0 and entropy 0.02.
 # The paper's own values are kept in comments; the settings below are the ones being tuned.
 #   abmapper train tuned_examples/abmapper/crowded_2.yaml
 abmapper-crowded-2:
@@ -14,7 +16,9 @@ abmapper-crowded-2:
       scenario: crowded_2
       # Paper: static collision -5. With rewards x 0.1 that made staying the safest answer
       # on crowded I within 10-20 iterations (measured); -0.5 keeps agents exploring.
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # Not in the paper: +1 per cell of shortest-path distance gained (x 0.1), which lets the
+      # agents packed in the centre find their goals; without it they learned to stay.
+      rewards: {scale: 0.1, static_collision: -0.5, progress: 1.0}
     num_env_runners: 0
     num_envs_per_env_runner: 4
     # Paper: actor 4e-5, critic 1e-4, one update per episode.
