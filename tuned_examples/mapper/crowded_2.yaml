@@ -12,7 +12,9 @@ mapper-crowded-2:
   config:
     env_config:
       scenario: crowded_2
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # As AB-Mapper's crowded_2.yaml: the progress term (not in the paper), so the comparison
+      # trains every method on the same rewards.
+      rewards: {scale: 0.1, static_collision: -0.5, progress: 1.0}
     num_env_runners: 0
     num_envs_per_env_runner: 4
     # Paper (Liu et al. 2020): A2C, lr 3e-4, entropy 0.01, evolution every 100 episodes.

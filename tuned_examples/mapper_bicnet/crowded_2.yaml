@@ -12,7 +12,9 @@ mapper-bicnet-crowded-2:
   config:
     env_config:
       scenario: crowded_2
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # As AB-Mapper's crowded_2.yaml: the progress term (not in the paper), so the comparison
+      # trains every method on the same rewards.
+      rewards: {scale: 0.1, static_collision: -0.5, progress: 1.0}
     num_env_runners: 0
     num_envs_per_env_runner: 4
     # Paper: one learning rate, 4e-5, for the BicNet actor and its value head.
