@@ -28,10 +28,10 @@ from torch.nn import functional as F
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
 from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
     PA_ADVANTAGES,
-    PA_MASK,
     PA_TD_TARGETS,
     PA_VALUE_TARGETS,
     PerAgentTargets,
+    acting_mask,
 )
 
 
@@ -154,9 +154,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
         q = module.q_values(batch[Columns.OBS], actions)
-        mask = batch[PA_MASK]
-        if Columns.LOSS_MASK in batch:
-            mask = mask & batch[Columns.LOSS_MASK].unsqueeze(-1)
+        mask = acting_mask(batch)
         terms = abmapper_losses(
             logits,
             old_logits,

@@ -21,7 +21,10 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
+from rllib_abmapper.algorithms.abmapper.team_categorical import (
+    TeamCategoricalModule,
+    team_categorical,
+)
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_map import action_deltas
 from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAttentionCritic
@@ -98,7 +101,9 @@ def _rllib_model_keys() -> set[str]:
     return set(DefaultModelConfig.__dataclass_fields__)
 
 
-class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, InferenceOnlyAPI):
+class ABMapperTorchRLModule(
+    TeamCategoricalModule, TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, InferenceOnlyAPI
+):
     """BicNet actor + nearest-z attention critic over the agents of a team (module docstring)."""
 
     @override(TorchRLModule)
@@ -213,18 +218,6 @@ class ABMapperTorchRLModule(TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, I
     @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
         return ["critic_encoder", "critic", "_target_critic_encoder", "_target_critic"]
-
-    @override(TorchRLModule)
-    def get_inference_action_dist_cls(self) -> type:
-        return self._dist_cls
-
-    @override(TorchRLModule)
-    def get_exploration_action_dist_cls(self) -> type:
-        return self._dist_cls
-
-    @override(TorchRLModule)
-    def get_train_action_dist_cls(self) -> type:
-        return self._dist_cls
 
     def actor_parameters(self) -> list[nn.Parameter]:
         """Parameters trained with the actor learning rate."""

@@ -15,6 +15,7 @@ agents with their own rewards, terminations and values. The team env puts `agent
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,40 @@ def per_agent_gae(
     return adv
 
 
+def episode_chunks(
+    episodes: list, ended: np.ndarray, n: int
+) -> Iterator[tuple[slice, np.ndarray, np.ndarray, np.ndarray]]:
+    """The batch's episode chunks in row order, as `(rows, rewards, terminal, mask)`.
+
+    Args:
+        episodes: the single-agent episodes of one module, in the batch's row order.
+        ended: `(rows,)` bool, RLlib's `terminateds` column.
+        n: agents per team.
+
+    Yields:
+        `rows`, the chunk's slice of the batch; `rewards` and `terminal` `(L, N)` as
+        `_episode_arrays` gives them; `mask` `(L, N)`, the agent was acting at that step (False
+        for finished agents and for RLlib's artificial last step).
+    """
+    start = 0
+    for ep in episodes:
+        length = len(ep)  # includes the artificial bootstrap step
+        rows = slice(start, start + length)
+        rewards, done_before, terminal = _episode_arrays(ep, length, n, bool(ended[rows].any()))
+        mask = ~done_before
+        mask[-1] = False
+        yield rows, rewards, terminal, mask
+        start += length
+
+
+def acting_mask(batch: dict[str, Any]) -> torch.Tensor:
+    """`(B, N)` bool: `pa_mask`, and RLlib's row loss mask where it has one."""
+    mask = batch[PA_MASK]
+    if Columns.LOSS_MASK in batch:
+        mask = mask & batch[Columns.LOSS_MASK].unsqueeze(-1)
+    return mask
+
+
 class PerAgentTargets(ConnectorV2):
     """Learner connector writing the per-agent columns above for every ABMapper module."""
 
@@ -101,25 +136,16 @@ class PerAgentTargets(ConnectorV2):
                     q_taken = np.zeros_like(values)
             ended = module_batch[Columns.TERMINATEDS].cpu().numpy().astype(bool)  # (rows,)
             out = {k: [] for k in (PA_ADVANTAGES, PA_VALUE_TARGETS, PA_TD_TARGETS, PA_MASK)}
-            start = 0
-            n = values.shape[1]
-            for ep in eps:
-                length = len(ep)  # includes the artificial bootstrap step
-                rewards, done_before, terminal = _episode_arrays(
-                    ep, length, n, bool(ended[start : start + length].any())
-                )
-                vals = values[start : start + length]
+            for rows, rewards, terminal, mask in episode_chunks(eps, ended, values.shape[1]):
+                vals = values[rows]
                 adv = per_agent_gae(rewards, vals, terminal, self.gamma, self.lambda_)
-                q_ep = q_taken[start : start + length]
+                q_ep = q_taken[rows]
                 td = np.zeros_like(q_ep)
                 td[:-1] = rewards[:-1] + self.gamma * (1.0 - terminal[:-1]) * q_ep[1:]
-                mask = ~done_before
-                mask[-1] = False
                 out[PA_ADVANTAGES].append(adv)
                 out[PA_VALUE_TARGETS].append(adv + vals)
                 out[PA_TD_TARGETS].append(td)
                 out[PA_MASK].append(mask)
-                start += length
             cols = {k: np.concatenate(v) for k, v in out.items()}
             m = cols[PA_MASK]
             if m.any():  # normalized over the acting agents of the batch, as RLlib's GAE does

@@ -47,3 +47,24 @@ def team_categorical(num_actions: int) -> type[TorchCategorical]:
             return cls(logits=logits)
 
     return TeamCategorical
+
+
+class TeamCategoricalModule:
+    """RLModule mixin: one team categorical for inference, exploration and training.
+
+    The module sets `_dist_cls` (a `team_categorical` class) in its `setup`.
+    """
+
+    _dist_cls: type
+
+    def get_inference_action_dist_cls(self) -> type:
+        """The module's `_dist_cls`."""
+        return self._dist_cls
+
+    def get_exploration_action_dist_cls(self) -> type:
+        """The module's `_dist_cls`."""
+        return self._dist_cls
+
+    def get_train_action_dist_cls(self) -> type:
+        """The module's `_dist_cls`."""
+        return self._dist_cls

@@ -30,7 +30,8 @@ from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
     PA_ADVANTAGES,
     PA_MASK,
     PA_VALUE_TARGETS,
-    _episode_arrays,
+    acting_mask,
+    episode_chunks,
     per_agent_gae,
 )
 from rllib_abmapper.algorithms.mapper.episode_returns import PerAgentEpisodeReturns
@@ -168,18 +169,12 @@ class MapperTargets(ConnectorV2):
                 values = module.compute_values(module_batch).cpu().numpy()  # (rows, N)
             ended = module_batch[Columns.TERMINATEDS].cpu().numpy().astype(bool)
             advs, masks = [], []
-            start, n = 0, values.shape[1]
-            for ep in (e for e in sa_episodes if e.module_id in (None, module_id)):
-                length = len(ep)  # includes RLlib's artificial bootstrap step
-                rewards, done_before, terminal = _episode_arrays(
-                    ep, length, n, bool(ended[start : start + length].any())
+            eps = [e for e in sa_episodes if e.module_id in (None, module_id)]
+            for rows, rewards, terminal, mask in episode_chunks(eps, ended, values.shape[1]):
+                advs.append(
+                    per_agent_gae(rewards, values[rows], terminal, self.gamma, self.lambda_)
                 )
-                vals = values[start : start + length]
-                advs.append(per_agent_gae(rewards, vals, terminal, self.gamma, self.lambda_))
-                mask = ~done_before
-                mask[-1] = False
                 masks.append(mask)
-                start += length
             adv, mask = np.concatenate(advs), np.concatenate(masks)  # (rows, N)
             targets = adv + values
             count = np.maximum(mask.sum(0), 1)
@@ -253,9 +248,7 @@ class MapperTorchLearner(EvolutionLearnerMixin, PPOTorchLearner):
         module = self.module[module_id].unwrapped()
         n, a = module.num_agents, module.num_actions
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
-        mask = batch[PA_MASK]
-        if Columns.LOSS_MASK in batch:
-            mask = mask & batch[Columns.LOSS_MASK].unsqueeze(-1)
+        mask = acting_mask(batch)
         terms = a2c_losses(
             logits,
             fwd_out[Columns.VF_PREDS],

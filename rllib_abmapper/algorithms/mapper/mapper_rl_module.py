@@ -26,7 +26,10 @@ from ray.rllib.utils.annotations import override
 from torch import nn
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
+from rllib_abmapper.algorithms.abmapper.team_categorical import (
+    TeamCategoricalModule,
+    team_categorical,
+)
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.models.per_agent import PerAgentActorCritic, per_agent_parameters
 
@@ -74,7 +77,7 @@ def parse_mapper_model_config(raw: dict[str, Any] | None) -> MapperModelConfig:
         ) from None
 
 
-class MapperTorchRLModule(TorchRLModule, ValueFunctionAPI):
+class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI):
     """Mapper: one independent actor-critic network per agent slot, run batched."""
 
     @override(TorchRLModule)
@@ -119,18 +122,6 @@ class MapperTorchRLModule(TorchRLModule, ValueFunctionAPI):
     def evolved_parameters(self) -> list[nn.Parameter]:
         """Every parameter, all with a leading agent axis: what the evolutionary step copies."""
         return list(per_agent_parameters(self.net))
-
-    @override(TorchRLModule)
-    def get_inference_action_dist_cls(self) -> type:
-        return self._dist_cls
-
-    @override(TorchRLModule)
-    def get_exploration_action_dist_cls(self) -> type:
-        return self._dist_cls
-
-    @override(TorchRLModule)
-    def get_train_action_dist_cls(self) -> type:
-        return self._dist_cls
 
 
 #: AB-Mapper `model_config` keys that Mapper + attention uses (no BicNet keys).
