@@ -47,13 +47,19 @@ def _make_policy(args: argparse.Namespace) -> Any:
     return RandomPolicy(seed=seed)
 
 
-def _env_config(args: argparse.Namespace) -> dict[str, Any]:
-    raw: dict[str, Any] = {"scenario": args.scenario}
-    for item in args.set or []:
+def _key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
+    """`KEY=VALUE` arguments as a dict, each value parsed as YAML (`3`, `true`, `[1, 2]`)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
         key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        raw[key.strip()] = yaml.safe_load(value)
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def _env_config(args: argparse.Namespace) -> dict[str, Any]:
+    raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set")}
     make_env_config(raw)  # fail here, with the field named, before any episode
     return raw
 
@@ -245,6 +251,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         tuned_dir=args.tuned_dir,
         address=args.address,
         num_cpus=args.num_cpus,
+        overrides=_key_values(args.config, "--config"),
     )
     return 1 if failed else 0
 
@@ -272,6 +279,12 @@ def _add_compare_parser(sub: Any) -> None:
     cp.add_argument("--eval-episodes", type=int, default=20, help="held-out episodes per run")
     cp.add_argument("--greedy", action="store_true", help="evaluate greedy (default: sampled)")
     cp.add_argument("--tuned-dir", help="folder of <method>/<env>.yaml (the repo's tuned_examples)")
+    cp.add_argument(
+        "--config",
+        action="append",
+        metavar="KEY=VALUE",
+        help="set a dotted config key in every run, e.g. model_config.mask_blocked_moves=none",
+    )
     cp.add_argument("--address", help="join this Ray cluster instead of starting one")
     cp.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
     cp.set_defaults(func=cmd_compare)

@@ -21,6 +21,7 @@ Outputs in `OUT`:
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
@@ -29,7 +30,7 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -154,8 +155,12 @@ def plan_sweep(
     greedy: bool = False,
     tuned_dir: str | os.PathLike[str] | None = None,
     num_cpus: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> Sweep:
     """Checks every name and value and every run's config, before any Ray worker starts.
+
+    `overrides` maps dotted config paths to values set in every run's tuned config, e.g.
+    `{"model_config.mask_blocked_moves": "none"}`; they are checked like the YAML's own keys.
 
     Raises:
         ConfigError: a bad name (the allowed ones listed), budget, seed or tuned YAML, or a run
@@ -193,7 +198,7 @@ def plan_sweep(
                     f"--tuned-dir: {path} does not exist (method {method}, env {env})"
                 )
             exps = tuned_yaml.load_experiments(path)
-            exp = exps[0]
+            exp = dataclasses.replace(exps[0], config=with_overrides(exps[0].config, overrides))
             if exp.run != trainable:
                 raise ConfigError(f"{path}: run: {exp.run!r}, expected {trainable!r} for {method}")
             for seed in seed_list:
@@ -216,6 +221,26 @@ def plan_sweep(
                     )
                 )
     return Sweep(runs, budget, budget_unit, eval_episodes, greedy, Path(out).expanduser().resolve())
+
+
+def with_overrides(config: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict:
+    """A copy of `config` with each dotted `path: value` of `overrides` set (dicts created)."""
+    out = copy.deepcopy(dict(config))
+    for path, value in (overrides or {}).items():
+        keys = path.split(".")
+        if not all(keys):
+            raise ConfigError(
+                f"--config {path!r}: expected a dotted key such as model_config.hidden"
+            )
+        node = out
+        for i, key in enumerate(keys[:-1]):
+            child = node.setdefault(key, {})
+            if not isinstance(child, dict):
+                where = ".".join(keys[: i + 1])
+                raise ConfigError(f"--config {path!r}: {where} is {child!r}, not a mapping")
+            node = child
+        node[keys[-1]] = value
+    return out
 
 
 def load_result(path: Path) -> dict[str, Any] | None:
@@ -603,6 +628,7 @@ def compare(
     tuned_dir: str | os.PathLike[str] | None = None,
     address: str | None = None,
     num_cpus: int | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> int:
     """Plans (checks), trains what is missing, writes the reports; returns failed run count."""
     local_cpus = None if address else (num_cpus or os.cpu_count() or 1)
@@ -617,6 +643,7 @@ def compare(
         greedy=greedy,
         tuned_dir=tuned_dir,
         num_cpus=local_cpus,
+        overrides=overrides,
     )
     start = time.perf_counter()
     failed = run_sweep(sweep, address=address, num_cpus=num_cpus)

@@ -385,6 +385,32 @@ def test_blocked_moves_are_masked_and_staying_never_is():
         assert torch.all(torch.softmax(free.actor_logits(obs), dim=-1)[:, 1, 2] > 0)
 
 
+@pytest.mark.parametrize("mode, masked", [("static", False), ("occupied", True)])
+def test_occupied_mode_masks_cells_units_stand_on_now_but_not_their_trails(mode, masked):
+    from rllib_abmapper.env.grid_map import action_deltas
+
+    module = make_module(3, mask_blocked_moves=mode)
+    obs = team_obs(3)
+    obs["grid"][:, :, :3] = 0.0
+    r = V // 2
+    d = action_deltas(8)
+    obs["grid"][:, 0, 1, r + d[1, 0], r + d[1, 1]] = 1.0  # another agent on agent 0's move 1
+    obs["grid"][:, 0, 2, r + d[3, 0], r + d[3, 1]] = 1.0  # a dynamic obstacle on its move 3
+    obs["grid"][:, 0, 2, r + d[4, 0], r + d[4, 1]] = 0.75  # where an obstacle stood a step ago
+    with torch.no_grad():
+        probs = torch.softmax(module.actor_logits(obs), dim=-1)
+    assert torch.all((probs[:, 0, [1, 3]] == 0) == masked)
+    assert torch.all(probs[:, 0, [0, 2, 4, 5, 6, 7, 8]] > 0)
+    assert torch.all(probs[:, 1:] > 0)
+
+
+def test_bool_mask_option_still_loads_as_static():
+    assert make_module(2, mask_blocked_moves=True).abm_config.mask_blocked_moves == "static"
+    assert make_module(2, mask_blocked_moves=False).move_mask is None
+    with pytest.raises(ConfigError, match="mask_blocked_moves"):
+        make_module(2, mask_blocked_moves="occupid")
+
+
 def test_blocked_move_mask_needs_the_default_observation():
     obs = gym.spaces.Dict(
         {

@@ -89,3 +89,20 @@ def test_plan_checks_budget_and_seeds(tmp_path):
         "abmapper__tiny__seed1",
     ]
     assert all(r.param_space["seed"] == r.seed for r in sweep.runs)
+
+
+def test_config_overrides_reach_every_run_and_typos_are_rejected(tmp_path, capsys):
+    overrides = {"model_config.mask_blocked_moves": "occupied", "env_config.rewards.progress": 0.5}
+    sweep = comparison.plan_sweep(
+        ["mapper", "abmapper"], ["tiny"], [0], 10, tmp_path, overrides=overrides
+    )
+    for run in sweep.runs:
+        assert run.param_space["_model_config"]["mask_blocked_moves"] == "occupied"
+        assert run.env_config["rewards"]["progress"] == 0.5
+    assert "scale" in sweep.runs[0].env_config["rewards"]  # the YAML's other rewards are kept
+    argv = ["compare", "--budget", "10", "--out", str(tmp_path), "--envs", "tiny"]
+    assert main([*argv, "--config", "model_config.mask_blocked_move=occupied"]) == 2
+    assert "mask_blocked_move" in capsys.readouterr().err
+    assert main([*argv, "--config", "model_config.mask_blocked_moves=occupid"]) == 2
+    assert "mask_blocked_moves" in capsys.readouterr().err
+    assert not ray.is_initialized()

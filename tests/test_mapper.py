@@ -285,3 +285,24 @@ def test_training_iterations_run_through_rllib(ray_session, config_cls):
             assert np.array_equal(np.asarray(runner_state[name]), np.asarray(value)), name
     finally:
         algo.stop()
+
+
+@pytest.mark.parametrize("config_cls", [MapperConfig, MapperAttentionConfig, MapperBicNetConfig])
+def test_every_method_masks_moves_into_occupied_cells_in_acting_and_training(config_cls):
+    from rllib_abmapper.env.grid_map import action_deltas
+
+    config = config_cls().rl_module(model_config={"mask_blocked_moves": "occupied"})
+    module = build_learner(config).module["team"].unwrapped()
+    env, _ = team_spaces()
+    obs = team_batch(env, rows=2)
+    obs["grid"][:, :, :3] = 0.0  # nothing around anyone ...
+    r = obs["grid"].shape[-1] // 2
+    d = action_deltas(8)
+    obs["grid"][:, 0, 2, r + d[1, 0], r + d[1, 1]] = 1.0  # ... but an obstacle on agent 0's move 1
+    with torch.no_grad():
+        acting = torch.softmax(module.actor_logits(obs), -1)
+        trained = module.forward_train({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
+    trained = torch.softmax(trained.reshape(acting.shape), -1)
+    for probs in (acting, trained):
+        assert torch.all(probs[:, 0, 1] == 0) and torch.all(probs[:, 0, [0, 2]] > 0)
+        assert torch.all(probs[:, 1:] > 0)

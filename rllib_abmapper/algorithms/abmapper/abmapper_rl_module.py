@@ -26,17 +26,13 @@ from rllib_abmapper.algorithms.abmapper.team_categorical import (
     team_categorical,
 )
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.env.grid_map import action_deltas
 from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAttentionCritic
 from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
+from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
 
 #: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
 Q_VALUES = "q_values"
-#: Logit of a masked move (`mask_blocked_moves`).
-BLOCKED_LOGIT = -1e9
-#: Channels of the `default` observation, whose channel 0 is static.
-DEFAULT_CHANNELS = 5
 
 
 class ABMapperModelConfig(BaseModel):
@@ -53,9 +49,11 @@ class ABMapperModelConfig(BaseModel):
         z_neighbours: neighbours each agent attends to (filled from the scenario if unset).
         attention_heads: attention heads (4 in the reference code).
         attention_dim: key/query/value size over all heads.
-        mask_blocked_moves: give moves into a cell the agent sees as static (channel 0 of the
-            `default` observation: walls, off-map, finished agents) zero probability. Not in the
-            paper; such a move always fails, so this only removes certain collisions.
+        mask_blocked_moves: give moves that are certain to fail zero probability
+            (`models.move_mask`; not in the paper): `none`, `static` (cells channel 0 of the
+            `default` observation marks: walls, off-map, finished agents) or `occupied` (also
+            cells another agent or a dynamic obstacle stands on now). `true` means `static`,
+            `false` `none`.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -70,7 +68,7 @@ class ABMapperModelConfig(BaseModel):
     z_neighbours: int = Field(3, ge=1)
     attention_heads: int = Field(4, ge=1)
     attention_dim: int = Field(64, ge=4)
-    mask_blocked_moves: bool = False
+    mask_blocked_moves: MaskMode = "none"
 
 
 def parse_model_config(raw: dict[str, Any] | None) -> ABMapperModelConfig:
@@ -122,18 +120,7 @@ class ABMapperTorchRLModule(
             nn.Linear(cfg.hidden, self.num_actions),
         )
         self._dist_cls = team_categorical(self.num_actions)
-        if cfg.mask_blocked_moves:
-            if c != DEFAULT_CHANNELS:
-                raise ConfigError(
-                    "model_config.mask_blocked_moves needs the 'default' observation (5 channels, "
-                    f"channel 0 static), got {c} channels"
-                )
-            # Flat index, in the (V, V) window, of the cell each action moves to.
-            deltas = torch.as_tensor(action_deltas(4 if self.num_actions == 5 else 8))
-            r = v // 2
-            self.register_buffer(
-                "_target_cells", (r + deltas[:, 0]) * v + (r + deltas[:, 1]), persistent=False
-            )
+        self.move_mask = build_move_mask(cfg.mask_blocked_moves, c, v, self.num_actions)
         if self.inference_only:
             return
         self.critic_encoder = ObservationEncoder(cfg.critic_encoder, c, v, d, cfg.hidden)
@@ -156,17 +143,15 @@ class ABMapperTorchRLModule(
         return obs["grid"], obs["vector"], obs["positions"], obs["alive"] > 0.5
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """`(B, N, A)` logits, coupled across the live agents by BicNet."""
+        """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`)."""
+        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs["grid"])
+
+    def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """`(B, N, A)` logits of the actor network, coupled across the live agents by BicNet."""
         grid, vector, positions, alive = self.unpack(obs)
         features = self.actor_encoder.encode_agents(grid, vector)  # (B, N, H)
         messages = self.bicnet(features, alive, positions)  # (B, N, 2 * rnn_hidden)
-        logits = self.pi(torch.cat([features, messages], dim=-1))
-        if self.abm_config.mask_blocked_moves:
-            static = grid[:, :, 0].flatten(2)[..., self._target_cells] > 0.5  # (B, N, A)
-            static[..., 0] = False  # staying is always possible
-            # A large finite value, not -inf: probabilities 0, entropy and log-ratios stay finite.
-            logits = logits.masked_fill(static, BLOCKED_LOGIT)
-        return logits
+        return self.pi(torch.cat([features, messages], dim=-1))
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:

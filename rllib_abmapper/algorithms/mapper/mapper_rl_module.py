@@ -31,6 +31,7 @@ from rllib_abmapper.algorithms.abmapper.team_categorical import (
     team_categorical,
 )
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
 from rllib_abmapper.models.per_agent import PerAgentActorCritic, per_agent_parameters
 
 
@@ -40,12 +41,14 @@ class MapperModelConfig(BaseModel):
     Attributes:
         encoder: per-agent encoder layout, `mlp`, `light` or `paper` (`models.encoders`).
         hidden: per-agent feature size (64 in the paper).
+        mask_blocked_moves: `none`, `static` or `occupied`, as for AB-Mapper (`models.move_mask`).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     encoder: str = Field("mlp", pattern="^(mlp|light|paper)$")
     hidden: int = Field(64, ge=8)
+    mask_blocked_moves: MaskMode = "none"
 
 
 def check_model_keys(raw: dict[str, Any] | None, allowed: set[str], method: str) -> dict:
@@ -91,11 +94,12 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
             self.num_actions,
         )  # fmt: skip
         self._dist_cls = team_categorical(self.num_actions)
+        self.move_mask = build_move_mask(cfg.mask_blocked_moves, c, v, self.num_actions)
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits; agent i's from its own observation and its own weights."""
         logits, _ = self.net(obs["grid"], obs["vector"])
-        return logits
+        return mask_moves(self.move_mask, logits, obs["grid"])
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
@@ -106,6 +110,7 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
     def _forward_train(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
         obs = batch[Columns.OBS]
         logits, values = self.net(obs["grid"], obs["vector"])
+        logits = mask_moves(self.move_mask, logits, obs["grid"])
         return {
             Columns.ACTION_DIST_INPUTS: logits.reshape(logits.shape[0], -1),
             Columns.VF_PREDS: values,  # (B, N)
@@ -132,9 +137,17 @@ MAPPER_ATTENTION_KEYS = {
     "z_neighbours",
     "attention_heads",
     "attention_dim",
+    "mask_blocked_moves",
 }
 #: AB-Mapper `model_config` keys that Mapper + BicNet uses (no critic keys).
-MAPPER_BICNET_KEYS = {"encoder", "hidden", "communication", "rnn_hidden", "agent_order"}
+MAPPER_BICNET_KEYS = {
+    "encoder",
+    "hidden",
+    "communication",
+    "rnn_hidden",
+    "agent_order",
+    "mask_blocked_moves",
+}
 
 
 class MapperAttentionTorchRLModule(ABMapperTorchRLModule):
@@ -158,7 +171,7 @@ class MapperAttentionTorchRLModule(ABMapperTorchRLModule):
         )  # fmt: skip
 
     @override(ABMapperTorchRLModule)
-    def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits, agent i's from its own observation only."""
         logits, _ = self.actor(obs["grid"], obs["vector"])
         return logits
@@ -214,7 +227,7 @@ class MapperBicNetTorchRLModule(ABMapperTorchRLModule):
         return torch.cat([features, bicnet(features, alive, positions)], dim=-1)
 
     @override(ABMapperTorchRLModule)
-    def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.pi(self._trunk(obs, target=False))
 
     @override(ABMapperTorchRLModule)
@@ -230,8 +243,9 @@ class MapperBicNetTorchRLModule(ABMapperTorchRLModule):
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         """`(B, N)` values `sum_a pi(a | o) Q_j(a)`, from one pass of encoder and BicNet."""
         del embeddings
-        trunk = self._trunk(batch[Columns.OBS], target=False)
-        probs = torch.softmax(self.pi(trunk), dim=-1)
+        obs = batch[Columns.OBS]
+        trunk = self._trunk(obs, target=False)
+        probs = torch.softmax(mask_moves(self.move_mask, self.pi(trunk), obs["grid"]), dim=-1)
         return (probs * self.q_head(trunk)).sum(-1)
 
     @override(ABMapperTorchRLModule)
