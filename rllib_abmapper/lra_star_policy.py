@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.move_conflicts import crossed, crossing_keys
+from rllib_abmapper.env.move_conflicts import settle_by_priority
 
 _BACKTRACK_COST = 0.5
 
@@ -94,20 +94,7 @@ class LRAStarPolicy:
         target = np.where(active, target, pos)
 
         if self.yield_to_priority:
-            moving = choice != 0
-            priority = np.where(moving, self.rng.random(n), -1.0)
-            best = np.full(gm.num_cells, -1.0)
-            np.maximum.at(best, target, priority)
-            moving &= priority == best[target]
-            keys = np.where(moving, crossing_keys(pos, target, gm), -1)
-            lose = crossed(keys, keys, gm.num_cells)
-            # Of two crossing agents, the one with the lower priority yields.
-            if lose.any():
-                block_best = np.full(2 * gm.num_cells, -1.0)
-                np.maximum.at(
-                    block_best, np.where(lose, keys >> 1, 0), np.where(lose, priority, -1)
-                )
-                moving &= ~lose | (priority == block_best[np.where(lose, keys >> 1, 0)])
+            moving = settle_by_priority(pos, target, choice != 0, self.rng.random(n), gm)
             choice = np.where(moving, choice, 0)
 
         progressed = choice != 0

@@ -44,3 +44,40 @@ def contested(targets: np.ndarray, num_cells: int) -> np.ndarray:
     """`(K,)` bool: which targets are shared with at least one other entry of `targets`."""
     counts = np.bincount(targets, minlength=num_cells)
     return counts[targets] > 1
+
+
+def settle_by_priority(
+    src: np.ndarray,
+    dst: np.ndarray,
+    moving: np.ndarray,
+    priority: np.ndarray,
+    grid_map: GridMap,
+) -> np.ndarray:
+    """Which moves go ahead when contenders for a cell, or crossing diagonals, give way.
+
+    Of the moving units that enter the same cell, only the one with the highest priority keeps
+    moving; of two diagonals that cross, only the higher one does. This is the one-step
+    reservation of prioritised planners: the losers stay instead of all failing.
+
+    Args:
+        src: `(K,)` flat cells the units are on.
+        dst: `(K,)` flat cells they want to enter (`src` for units that stay).
+        moving: `(K,)` bool, the units that want to move.
+        priority: `(K,)` float, distinct almost surely (e.g. uniform draws).
+        grid_map: the map.
+
+    Returns:
+        `(K,)` bool: `moving` with the yielding units cleared.
+    """
+    prio = np.where(moving, priority, -np.inf)
+    best = np.full(grid_map.num_cells, -np.inf)
+    np.maximum.at(best, dst, prio)
+    moving = moving & (prio == best[dst])
+    keys = np.where(moving, crossing_keys(src, dst, grid_map), -1)
+    lose = crossed(keys, keys, grid_map.num_cells)
+    if lose.any():
+        block = np.where(lose, keys >> 1, 0)
+        block_best = np.full(grid_map.num_cells, -np.inf)
+        np.maximum.at(block_best, block, np.where(lose, prio, -np.inf))
+        moving &= ~lose | (prio == block_best[block])
+    return moving
