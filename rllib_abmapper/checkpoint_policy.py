@@ -15,7 +15,6 @@ import torch
 
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.move_conflicts import settle_by_priority
 from rllib_abmapper.multi_agent_envs import team_observation
 
 MODULE_ID = "team"
@@ -51,19 +50,9 @@ class CheckpointPolicy:
         path: a checkpoint, trial or experiment folder.
         greedy: take each agent's most likely action (True) or sample from the policy (False).
         seed: seed of the sampling generator.
-        yield_to_priority: after choosing, agents that picked the same cell, or crossing
-            diagonals, settle it by a random priority: the winner moves, the others stay
-            (`env.move_conflicts.settle_by_priority`, the same rule as `LRAStarPolicy`'s). Not in
-            the paper: it uses the other agents' chosen actions, a second round of communication.
     """
 
-    def __init__(
-        self,
-        path: str | Path,
-        greedy: bool = False,
-        seed: int = 0,
-        yield_to_priority: bool = False,
-    ):
+    def __init__(self, path: str | Path, greedy: bool = False, seed: int = 0):
         from ray.rllib.core.rl_module.rl_module import RLModule
 
         torch.set_num_threads(1)
@@ -72,8 +61,6 @@ class CheckpointPolicy:
         self.module.eval()
         self.greedy = greedy
         self.generator = torch.Generator().manual_seed(seed)
-        self.yield_to_priority = yield_to_priority
-        self.rng = np.random.default_rng(seed)
         space = self.module.observation_space["grid"]
         self.expected = tuple(space.shape)
 
@@ -91,19 +78,6 @@ class CheckpointPolicy:
         with torch.no_grad():
             logits = self.module.actor_logits(obs)[0]  # (N, A)
         if self.greedy:
-            actions = logits.argmax(-1).numpy()
-        else:
-            probs = torch.softmax(logits, dim=-1)
-            actions = torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
-        if self.yield_to_priority:
-            actions = self._yield(world, actions)
-        return actions
-
-    def _yield(self, world: GridWorld, actions: np.ndarray) -> np.ndarray:
-        pos = world.hist[0]
-        target = world.grid_map.neighbours(world.config.connectivity)[pos, actions]
-        moving = world.active & (actions != 0) & (target >= 0)
-        dst = np.where(moving, target, pos)
-        priority = self.rng.random(len(actions))
-        go = settle_by_priority(pos, dst, moving, priority, world.grid_map)
-        return np.where(moving & ~go, 0, actions)
+            return logits.argmax(-1).numpy()
+        probs = torch.softmax(logits, dim=-1)
+        return torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()

@@ -39,9 +39,7 @@ def _make_policy(args: argparse.Namespace) -> Any:
     if getattr(args, "checkpoint", None):
         from rllib_abmapper.checkpoint_policy import CheckpointPolicy
 
-        return CheckpointPolicy(
-            args.checkpoint, greedy=args.greedy, seed=seed, yield_to_priority=args.yield_moves
-        )
+        return CheckpointPolicy(args.checkpoint, greedy=args.greedy, seed=seed)
     if name == "lra_star":
         return LRAStarPolicy(seed=seed)
     if name == "lra_star_no_yield":
@@ -87,13 +85,6 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     mode.add_argument(
         "--sample", dest="greedy", action="store_false", help="sample actions (default)"
     )
-    p.add_argument(
-        "--yield",
-        dest="yield_moves",
-        action="store_true",
-        help="agents that chose the same cell (or crossing diagonals) settle it by a random "
-        "priority, as LRA* does; not in the paper (default: all contenders fail)",
-    )
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -102,8 +93,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     policy = _make_policy(args)
     report = evaluate(env_config, policy, args.episodes, args.seed)
     label = (
-        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions"
-        f"{', yielding' if args.yield_moves else ''})"
+        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions)"
         if args.checkpoint
         else f"policy {args.policy}"
     )

@@ -180,33 +180,3 @@ def test_deploy_example_runs_episodes_with_the_exported_file(tiny_checkpoint, tm
     assert [r["success_rate"] for r in results] == [e["success_rate"] for e in report.episodes]
     assert deploy_onnx.main([str(out), "--episodes", "2"]) == 0
     assert "success rate" in capsys.readouterr().out
-
-
-@pytest.mark.slow
-def test_yielding_checkpoint_policy_only_turns_contested_moves_into_stays(tiny_checkpoint):
-    from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys
-
-    world = GridWorld({"scenario": "tiny"})
-    plain = CheckpointPolicy(tiny_checkpoint)
-    polite = CheckpointPolicy(tiny_checkpoint, yield_to_priority=True)
-    gm = world.grid_map
-    neighbours = gm.neighbours(world.config.connectivity)
-    yields = 0
-    for episode in range(10):
-        world.reset(seed=episode)
-        while not world.episode_over:
-            # Same seed, same world state: the same sampled actions before yielding.
-            plain.generator.manual_seed(world.t)
-            polite.generator.manual_seed(world.t)
-            chosen, actions = plain.act(world), polite.act(world)
-            assert ((actions == chosen) | (actions == 0)).all()
-            yields += int((actions != chosen).sum())
-            pos = world.hist[0]
-            target = neighbours[pos, actions]
-            moving = world.active & (actions != 0) & (target >= 0)
-            dst = np.where(moving, target, gm.num_cells + np.arange(len(pos)))
-            assert not contested(dst, gm.num_cells + len(pos))[moving].any()
-            keys = np.where(moving, crossing_keys(pos, np.where(moving, target, pos), gm), -1)
-            assert not crossed(keys, keys, gm.num_cells).any()
-            world.step(actions)
-    assert yields > 0  # contests did happen and were settled

@@ -142,6 +142,41 @@ def test_diagonal_crossing_through_a_2x2_block_both_fail(starts, actions):
     assert collisions(world) == (0, 0, 2)
 
 
+@pytest.mark.parametrize(
+    ("starts", "actions"),
+    [
+        ([[0, 1], [1, 0], [1, 2]], (DOWN, RIGHT, LEFT)),  # three into (1, 1)
+        ([[0, 0], [0, 1]], (DOWN_RIGHT, DOWN_LEFT)),  # crossing diagonals
+    ],
+)
+def test_yield_mode_lets_exactly_one_contender_move_and_the_others_stay(starts, actions):
+    goals = [[2, 0], [2, 4], [0, 4]][: len(starts)]
+    moved = set()
+    for seed in range(20):
+        world = scripted(
+            MAP_3X5, starts, goals, rewards=NO_ROUTE, agent_conflicts="yield", seed=seed
+        )
+        out = act(world, *actions)
+        went = [i for i in range(len(starts)) if pos(world, i) != tuple(starts[i])]
+        assert len(went) == 1
+        stayed = [i for i in range(len(starts)) if i not in went]
+        assert out.rewards[went].tolist() == approx([MOVE])
+        assert out.rewards[stayed].tolist() == approx([STAY_COST] * len(stayed))
+        assert collisions(world) == (0, 0, 0)
+        moved.update(went)
+    assert moved == set(range(len(starts)))  # the priority is random, not by index
+
+
+def test_yield_mode_keeps_moves_into_held_cells_failures():
+    world = scripted(
+        MAP_3X5, [[0, 0], [0, 1]], [[2, 0], [2, 4]], rewards=NO_ROUTE, agent_conflicts="yield"
+    )
+    out = act(world, RIGHT, STAY)  # into a cell an agent holds: no contest to settle
+    assert pos(world, 0) == (0, 0)
+    assert out.rewards[0] == approx(MOVE + AGENT)
+    assert collisions(world) == (0, 0, 1)
+
+
 def test_parallel_diagonals_and_neighbouring_moves_do_not_conflict():
     world = scripted(MAP_3X5, [[0, 0], [0, 1]], [[2, 4], [2, 0]], rewards=NO_ROUTE)
     out = act(world, DOWN_RIGHT, DOWN_RIGHT)  # both along the main diagonal, side by side

@@ -15,6 +15,12 @@ not cascade. An agent on its goal is finished: it stays there as an obstacle (or
 its step budget (`budget_factor` x its initial shortest-path length) without arriving is finished
 too (timed out). The episode runs until every agent is finished or more than `done_fraction` of
 them reached their goals; it never ends on a collision.
+
+With `agent_conflicts="yield"` (not in the paper), agents whose moves would conflict with each
+other (same target cell, crossing diagonals) settle it before the move by a random priority drawn
+each step: the winner moves on, the others stay (and are rewarded as staying, without a collision).
+This is the one-step reservation a prioritised execution layer gives real robots; moves into
+cells units hold stay failures.
 """
 
 from __future__ import annotations
@@ -30,7 +36,12 @@ from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
 from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
-from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys
+from rllib_abmapper.env.move_conflicts import (
+    contested,
+    crossed,
+    crossing_keys,
+    settle_by_priority,
+)
 from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
@@ -264,8 +275,15 @@ class GridWorld:
         obstacle_held[self.obstacles.pos] = True
 
         act = np.where(active, actions, 0)
-        moving = act != 0
         target = self._neighbours[pos, act]
+        if cfg.agent_conflicts == "yield":
+            wants = (act != 0) & (target >= 0)
+            go = settle_by_priority(
+                pos, np.where(wants, target, pos), wants, self.rng.random(self.num_agents), gm
+            )
+            act = np.where(wants & ~go, 0, act)
+            target = np.where(wants & ~go, pos, target)
+        moving = act != 0
         static_hit = moving & (target < 0)
         target = np.where(static_hit, pos, target)
         dynamic_hit = moving & ~static_hit & obstacle_held[target]
