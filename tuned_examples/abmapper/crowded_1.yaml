@@ -28,4 +28,6 @@ abmapper-crowded-1:
     train_batch_size_per_learner: 1024
     minibatch_size: 256
     num_epochs: 4
-    model_config: {z_neighbours: 3, communication: bigru, agent_order: index, encoder: mlp}
+    # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
+    model_config: {z_neighbours: 3, communication: bigru, agent_order: index, encoder: mlp,
+                   mask_blocked_moves: occupied}

@@ -27,4 +27,5 @@ mapper-non-crowded:
     train_batch_size_per_learner: 1024
     minibatch_size: 128
     num_epochs: 1
-    model_config: {encoder: mlp}
+    # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
+    model_config: {encoder: mlp, mask_blocked_moves: occupied}

@@ -27,4 +27,5 @@ mapper-attention-crowded-3:
     train_batch_size_per_learner: 1024
     minibatch_size: 256
     num_epochs: 4
-    model_config: {z_neighbours: 15, encoder: mlp}
+    # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
+    model_config: {z_neighbours: 15, encoder: mlp, mask_blocked_moves: occupied}
