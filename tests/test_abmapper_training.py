@@ -101,3 +101,34 @@ def test_bad_algorithm_settings_are_rejected():
         ABMapperConfig().environment(env_config={"num_agent": 3}).validate()
     with pytest.raises(ConfigError, match="tau"):
         ABMapperConfig().training(tau=2.0).validate()
+
+
+def test_learning_rate_schedules_follow_env_steps(ray_session):
+    cfg = tiny_config().training(
+        actor_lr=[[0, 1e-3], [512, 1e-5]],
+        critic_lr=[[0, 2e-3], [512, 2e-5]],
+        train_batch_size_per_learner=256,
+        minibatch_size=128,
+        num_epochs=1,
+    )
+    algo = cfg.build_algo()
+    try:
+        learner = algo.learner_group._learner
+        seen = []
+        for _ in range(3):
+            algo.train()
+            seen.append(
+                [learner.get_optimizer("team", n).param_groups[0]["lr"] for n in ("actor", "critic")]
+            )
+    finally:
+        algo.stop()
+    assert seen[0] == pytest.approx([5.05e-4, 1.01e-3])  # halfway after 256 of 512 steps
+    assert seen[-1] == pytest.approx([1e-5, 2e-5])  # then held at the last value
+
+
+@pytest.mark.parametrize(
+    "bad", [0.0, [[100, 1e-3]], [[0, 1e-3], [0, 1e-4]], [[0, -1e-3]], [[0, 1e-3, 5]], "fast"]
+)
+def test_bad_learning_rates_are_rejected(bad):
+    with pytest.raises(ConfigError, match="actor_lr: must be a positive number or a schedule"):
+        tiny_config().training(actor_lr=bad).validate()

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
@@ -103,9 +104,10 @@ class ABMapperConfig(PPOConfig):
         if self.actor_weight not in ACTOR_WEIGHTS:
             errors.append(f"actor_weight: {self.actor_weight!r} is not one of {ACTOR_WEIGHTS}")
         errors.extend(
-            f"{name}: must be a positive number, got {getattr(self, name)!r}"
+            f"{name}: must be a positive number or a schedule [[0, lr0], [env_steps, lr1], ...] "
+            f"(RLlib's piecewise-linear format), got {getattr(self, name)!r}"
             for name in ("actor_lr", "critic_lr")
-            if not isinstance(getattr(self, name), int | float) or getattr(self, name) <= 0
+            if not _is_lr_or_schedule(getattr(self, name))
         )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
@@ -117,6 +119,27 @@ class ABMapperConfig(PPOConfig):
             if "z_neighbours" not in self._model_config:
                 self._model_config = {**self._model_config, "z_neighbours": env_cfg.z_neighbours}
         parse_model_config(self._model_config)
+
+
+def _is_lr_or_schedule(value: Any) -> bool:
+    """A positive number, or `[[0, lr], [t1, lr1], ...]` with ascending steps, all lrs > 0."""
+
+    def positive(x: Any) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool) and x > 0
+
+    if positive(value):
+        return True
+    if not isinstance(value, list | tuple) or not value:
+        return False
+    if not all(isinstance(p, list | tuple) and len(p) == 2 for p in value):
+        return False
+    steps = [p[0] for p in value]
+    return (
+        steps[0] == 0
+        and all(isinstance(t, int) and not isinstance(t, bool) for t in steps)
+        and all(a < b for a, b in itertools.pairwise(steps))
+        and all(positive(p[1]) for p in value)
+    )
 
 
 class ABMapper(PPO):
