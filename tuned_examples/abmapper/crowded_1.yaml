@@ -1,9 +1,9 @@
-# Expect: env_runners/success_rate about 0.90 after 15 min (43 iterations, 44k env steps) on a
-# 2-core CPU machine at load 5-20 (one unseeded run, stopped at 15 of the 60 minutes below);
-# its checkpoint on 100 episodes of an unseen map (map_seed 100): 87.3% sampled, 76.4% greedy.
-# Adding model_config.mask_blocked_moves: true (not in the paper): 0.91 after 18 iterations,
-# 89.6% / 78.8% held out. The paper's AB-Mapper reaches 81.45% here, our LRA* 95.9% on the same
-# episodes. The paper's own values are kept in comments; the settings below are the tuned ones.
+# Expect: env_runners/success_rate about 0.91 after 15 min (81 iterations, 83k env steps) on a
+# 2-core CPU machine at load 2-5 (one unseeded run; the 60 minutes below are an upper bound).
+# Held out (5 unseen maps x 100 episodes): 91.2% sampled, 84.7% greedy under the paper's rules;
+# evaluated with agent_conflicts: yield 95.5% / 94.4%. The paper's AB-Mapper reaches 81.45%
+# here, our LRA* 97.1% on the same episodes. crowded_1_yield.yaml trains with yielding.
+# The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/crowded_1.yaml
 abmapper-crowded-1:
   run: ABMapper

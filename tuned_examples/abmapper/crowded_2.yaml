@@ -1,11 +1,10 @@
-# Expect: env_runners/success_rate about 0.77 after 50 iterations (51k env steps, 7 min of
-# training at load 2-4) on a 2-core CPU machine (one unseeded run); its iteration-50 checkpoint
-# on 100 episodes of an unseen map (map_seed 100): 77.1% sampled, 61.7% greedy; it stays at
-# 0.70-0.79 to the end (iteration 78, 720 s). The paper's AB-Mapper reaches 88.53% here, our
-# LRA* 94.9% on the same episodes. Without `progress` (the paper's rewards) it collapsed to
-# staying (success 0.000 after 16 iterations), also with collision penalties -0.1 or 0 and
-# entropy 0.02.
-# The paper's own values are kept in comments; the settings below are the ones being tuned.
+# Expect: env_runners/success_rate about 0.88 after 15 min (91 iterations, 93k env steps) on a
+# 2-core CPU machine at load 2-5 (one unseeded run). Held out (5 unseen maps x 100 episodes):
+# 87.3% sampled, 80.2% greedy under the paper's rules; evaluated with agent_conflicts: yield
+# 96.9% / 97.2%. The paper's AB-Mapper reaches 88.53% here, our LRA* 94.8% (94.5% yielding) on
+# the same episodes. Without `progress` (the paper's rewards) it collapsed to staying (success
+# 0.000 after 16 iterations), also with collision penalties -0.1 or 0 and entropy 0.02.
+# The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/crowded_2.yaml
 abmapper-crowded-2:
   run: ABMapper

@@ -1,6 +1,9 @@
-# Expect: not tuned yet. The paper's AB-Mapper reaches 89.17% here and our LRA* baseline 98.5%
-# (README, Results). Measured so far on a 2-core CPU machine: see the README's AB-Mapper section.
-# The paper's own values are kept in comments; the settings below are the ones being tuned.
+# Expect: env_runners/success_rate about 0.94 after 23 iterations (23.6k env steps; 40 min at
+# load 4-7 on a 2-core CPU machine, about 20 min at load 2; one unseeded run). Held out (3
+# unseen maps x 30 episodes): 94.3% sampled, 83.5% greedy under the paper's rules; evaluated with
+# agent_conflicts: yield 96.9% / 95.8%. The paper's AB-Mapper reaches 89.17% here, our LRA*
+# 98.6% on the same episodes.
+# The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/crowded_3.yaml
 abmapper-crowded-3:
   run: ABMapper

@@ -1,0 +1,35 @@
+# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 22 min at
+# load 4-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with
+# the one-step priority yielding our LRA* applies to itself. Held out with yielding (5 unseen
+# maps x 100 episodes): 96.5% sampled, 95.9% greedy; LRA* 97.3% on the same episodes. Under the
+# paper's rules the same checkpoint gives 88.5% / 84.1% (crowded_1.yaml is better there).
+# An lr decay to a tenth over 60k env steps gave 96.3% / 95.5% (no gain).
+#   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
+abmapper-crowded-1-yield:
+  run: ABMapper
+  env: abmapper_team
+  stop: {training_iteration: 60, time_total_s: 3600}
+  checkpoint_config: {checkpoint_frequency: 10, checkpoint_at_end: true, num_to_keep: 3}
+  config:
+    env_config:
+      scenario: crowded_1
+      # Paper: static collision -5. With rewards x 0.1 that made staying the safest answer
+      # on crowded I within 10-20 iterations (measured); -0.5 keeps agents exploring.
+      rewards: {scale: 0.1, static_collision: -0.5}
+      # Not in the paper: agents that contest a cell settle it by a random priority (README).
+      agent_conflicts: yield
+    num_env_runners: 0
+    num_envs_per_env_runner: 4
+    # Paper: actor 4e-5, critic 1e-4, one update per episode.
+    actor_lr: 3.0e-4
+    critic_lr: 1.0e-3
+    tau: 0.001
+    gamma: 0.99
+    lambda: 0.95
+    entropy_coeff: 0.01
+    train_batch_size_per_learner: 1024
+    minibatch_size: 256
+    num_epochs: 4
+    # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
+    model_config: {z_neighbours: 3, communication: bigru, agent_order: index, encoder: mlp,
+                   mask_blocked_moves: occupied}
