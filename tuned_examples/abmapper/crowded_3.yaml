@@ -1,6 +1,6 @@
 # Expect: env_runners/success_rate about 0.94 after 23 iterations (23.6k env steps; 40 min at
-# load 4-7 on a 2-core CPU machine, about 20 min at load 2; one unseeded run). Held out (3
-# unseen maps x 30 episodes): 94.3% sampled, 83.5% greedy under the paper's rules; evaluated with
+# load 4-7 on a 2-core CPU machine, about 20 min at load 2; one unseeded run). Held out (5
+# unseen maps x 100 episodes): 94.1% sampled, 83.4% greedy under the paper's rules; evaluated with
 # agent_conflicts: yield 96.9% / 95.8%. The paper's AB-Mapper reaches 89.17% here, our LRA*
 # 98.6% on the same episodes.
 # The paper's own values are kept in comments; the settings below are the tuned ones.

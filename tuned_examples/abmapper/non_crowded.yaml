@@ -1,8 +1,8 @@
-# Expect: env_runners/success_rate about 0.97 after 20 min (22 iterations, 23k env steps) on a
-# 2-core CPU machine at load 6-19 (one unseeded run, stopped at 20 of the 60 minutes below);
-# its checkpoint on 100 episodes of an unseen map (map_seed 100): 96.5% sampled, 86.4% greedy.
-# The paper's AB-Mapper reaches 85.86% here, our LRA* 99.5% on the same episodes.
-# The paper's own values are kept in comments; the settings below are the ones being tuned.
+# Expect: env_runners/success_rate about 0.97 after 22 iterations (22.6k env steps, 14 min at
+# load 4-5 on a 2-core CPU machine; one unseeded run). Held out (5 unseen maps x 100 episodes):
+# 96.6% sampled, 92.4% greedy under the paper's rules; evaluated with agent_conflicts: yield
+# 98.7% / 98.3%. The paper's AB-Mapper reaches 85.86% here, our LRA* 99.5% on the same episodes.
+# The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/non_crowded.yaml
 abmapper-non-crowded:
   run: ABMapper
