@@ -1,9 +1,10 @@
-# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 22 min at
-# load 4-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with
+# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 21 min at
+# load 2-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with
 # the one-step priority yielding our LRA* applies to itself. Held out with yielding (5 unseen
-# maps x 100 episodes): 96.5% sampled, 95.9% greedy; LRA* 97.3% on the same episodes. Under the
-# paper's rules the same checkpoint gives 88.5% / 84.1% (crowded_1.yaml is better there).
-# An lr decay to a tenth over 60k env steps gave 96.3% / 95.5% (no gain).
+# maps x 100 episodes): 96.9% sampled, 96.3% greedy; LRA* 97.3% on the same episodes. With
+# agent_order: index instead: 96.5% / 95.9% (22 min, load 4-5); adding an lr decay to a tenth
+# over 60k env steps: 96.3% / 95.5%. Under the paper's rules this checkpoint gives 88.7% / 84.6%
+# (crowded_1.yaml, trained under them, 91.2% / 84.7%).
 #   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
 abmapper-crowded-1-yield:
   run: ABMapper
@@ -31,5 +32,6 @@ abmapper-crowded-1-yield:
     minibatch_size: 256
     num_epochs: 4
     # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
-    model_config: {z_neighbours: 3, communication: bigru, agent_order: index, encoder: mlp,
+    # agent_order spatial (BicNet neighbours are map neighbours); the paper orders by index.
+    model_config: {z_neighbours: 3, communication: bigru, agent_order: spatial, encoder: mlp,
                    mask_blocked_moves: occupied}
