@@ -118,7 +118,10 @@ def test_learning_rate_schedules_follow_env_steps(ray_session):
         for _ in range(3):
             algo.train()
             seen.append(
-                [learner.get_optimizer("team", n).param_groups[0]["lr"] for n in ("actor", "critic")]
+                [
+                    learner.get_optimizer("team", n).param_groups[0]["lr"]
+                    for n in ("actor", "critic")
+                ]
             )
     finally:
         algo.stop()

@@ -114,7 +114,7 @@ def test_settle_by_priority_lets_one_contender_per_cell_and_per_crossing_go():
     from rllib_abmapper.env.move_conflicts import settle_by_priority
 
     gm = GridMap(np.zeros((4, 4), dtype=bool))
-    cell = lambda r, c: r * 4 + c  # noqa: E731
+    cell = lambda r, c: r * 4 + c
     # 0 and 1 both enter (1, 1); 2 and 3 cross diagonally in the block at (2, 2); 4 moves alone;
     # 5 stays on its cell.
     src = np.array([cell(0, 0), cell(0, 2), cell(2, 2), cell(2, 3), cell(0, 3), cell(3, 0)])
