@@ -1,10 +1,10 @@
-# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 21 min at
-# load 2-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with
-# the one-step priority yielding our LRA* applies to itself. Held out with yielding (5 unseen
-# maps x 100 episodes): 96.9% sampled, 96.3% greedy; LRA* 97.3% on the same episodes. With
-# agent_order: index instead: 96.5% / 95.9% (22 min, load 4-5); adding an lr decay to a tenth
-# over 60k env steps: 96.3% / 95.5%. Under the paper's rules this checkpoint gives 88.7% / 84.6%
-# (crowded_1.yaml, trained under them, 91.2% / 84.7%).
+# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 21 min at load
+# 2-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with the
+# one-step priority yielding our LRA* applies to itself. Held out with yielding (5 unseen maps x
+# 100 episodes): 96.9% sampled, 96.3% greedy (with seed: 1, 8 min at load 2: 96.6% / 96.1%); LRA*
+# 97.3% on the same episodes. With agent_order: index instead: 96.5% / 95.9% (22 min, load 4-5);
+# adding an lr decay to a tenth over 60k env steps: 96.3% / 95.5%. Under the paper's rules this
+# checkpoint gives 88.7% / 84.6% (crowded_1.yaml, trained under them, 91.2% / 84.7%).
 #   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
 abmapper-crowded-1-yield:
   run: ABMapper
