@@ -1,7 +1,8 @@
 # Expect: env_runners/success_rate about 0.91 after 15 min (81 iterations, 83k env steps) on a
 # 2-core CPU machine at load 2-5 (one unseeded run; the 60 minutes below are an upper bound).
 # Held out (5 unseen maps x 100 episodes): 91.2% sampled, 84.7% greedy under the paper's rules;
-# evaluated with agent_conflicts: yield 95.5% / 94.4%. The paper's AB-Mapper reaches 81.45%
+# evaluated with agent_conflicts: yield 95.5% / 94.4%. With seed: 1 (15 min at load 2, 110 it):
+# 91.3% / 84.6%, yielding 95.4% / 95.0%. The paper's AB-Mapper reaches 81.45%
 # here, our LRA* 97.1% on the same episodes. crowded_1_yield.yaml trains with yielding.
 # The paper's own values are kept in comments; the settings below are the tuned ones.
 #   abmapper train tuned_examples/abmapper/crowded_1.yaml
