@@ -281,8 +281,9 @@ class GridWorld:
             go = settle_by_priority(
                 pos, np.where(wants, target, pos), wants, self.rng.random(self.num_agents), gm
             )
-            act = np.where(wants & ~go, 0, act)
-            target = np.where(wants & ~go, pos, target)
+            yielded = wants & ~go
+            act = np.where(yielded, 0, act)
+            target = np.where(yielded, pos, target)
         moving = act != 0
         static_hit = moving & (target < 0)
         target = np.where(static_hit, pos, target)
