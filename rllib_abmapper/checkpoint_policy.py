@@ -15,6 +15,7 @@ import torch
 
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.env.move_conflicts import settle_by_priority
 from rllib_abmapper.multi_agent_envs import team_observation
 
 MODULE_ID = "team"
@@ -49,10 +50,20 @@ class CheckpointPolicy:
     Args:
         path: a checkpoint, trial or experiment folder.
         greedy: take each agent's most likely action (True) or sample from the policy (False).
-        seed: seed of the sampling generator.
+        seed: seed of the sampling generator (and of the yielding priorities).
+        yield_to_priority: after choosing, agents whose moves would conflict with each other
+            (same cell, crossing diagonals) let a random priority decide, the others stay: the
+            one-step yielding `LRAStarPolicy` applies to itself, so both can be compared under
+            the paper's rules on equal terms. Off by default (the paper's actor alone).
     """
 
-    def __init__(self, path: str | Path, greedy: bool = False, seed: int = 0):
+    def __init__(
+        self,
+        path: str | Path,
+        greedy: bool = False,
+        seed: int = 0,
+        yield_to_priority: bool = False,
+    ):
         from ray.rllib.core.rl_module.rl_module import RLModule
 
         torch.set_num_threads(1)
@@ -61,6 +72,8 @@ class CheckpointPolicy:
         self.module.eval()
         self.greedy = greedy
         self.generator = torch.Generator().manual_seed(seed)
+        self.yield_to_priority = yield_to_priority
+        self.rng = np.random.default_rng(seed)
         space = self.module.observation_space["grid"]
         self.expected = tuple(space.shape)
 
@@ -78,6 +91,20 @@ class CheckpointPolicy:
         with torch.no_grad():
             logits = self.module.actor_logits(obs)[0]  # (N, A)
         if self.greedy:
-            return logits.argmax(-1).numpy()
-        probs = torch.softmax(logits, dim=-1)
-        return torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
+            actions = logits.argmax(-1).numpy()
+        else:
+            probs = torch.softmax(logits, dim=-1)
+            actions = torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
+        if self.yield_to_priority:
+            actions = self._yield(world, actions)
+        return actions
+
+    def _yield(self, world: GridWorld, actions: np.ndarray) -> np.ndarray:
+        """`actions` with the losers of conflicts between the team's own moves set to stay."""
+        pos = world.hist[0]
+        target = world.grid_map.neighbours(world.config.connectivity)[pos, actions]
+        wants = world.active & (actions != 0) & (target >= 0)
+        go = settle_by_priority(
+            pos, np.where(wants, target, pos), wants, self.rng.random(pos.size), world.grid_map
+        )
+        return np.where(wants & ~go, 0, actions)

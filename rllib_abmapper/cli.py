@@ -39,7 +39,9 @@ def _make_policy(args: argparse.Namespace) -> Any:
     if getattr(args, "checkpoint", None):
         from rllib_abmapper.checkpoint_policy import CheckpointPolicy
 
-        return CheckpointPolicy(args.checkpoint, greedy=args.greedy, seed=seed)
+        return CheckpointPolicy(
+            args.checkpoint, greedy=args.greedy, seed=seed, yield_to_priority=args.yield_conflicts
+        )
     if name == "lra_star":
         return LRAStarPolicy(seed=seed)
     if name == "lra_star_no_yield":
@@ -85,6 +87,12 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     mode.add_argument(
         "--sample", dest="greedy", action="store_false", help="sample actions (default)"
     )
+    p.add_argument(
+        "--yield-conflicts",
+        action="store_true",
+        help="with CHECKPOINT: the team's agents whose moves conflict let a random priority "
+        "decide (the one-step yielding of --policy lra_star), instead of all failing",
+    )
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -93,7 +101,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     policy = _make_policy(args)
     report = evaluate(env_config, policy, args.episodes, args.seed)
     label = (
-        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions)"
+        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions"
+        f"{', yielding' if args.yield_conflicts else ''})"
         if args.checkpoint
         else f"policy {args.policy}"
     )

@@ -180,3 +180,30 @@ def test_deploy_example_runs_episodes_with_the_exported_file(tiny_checkpoint, tm
     assert [r["success_rate"] for r in results] == [e["success_rate"] for e in report.episodes]
     assert deploy_onnx.main([str(out), "--episodes", "2"]) == 0
     assert "success rate" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_checkpoint_policy_yielding_only_stops_conflicting_movers(tiny_checkpoint, capsys):
+    # Same sampling seed: both policies draw the same actions; yielding may only turn moves
+    # into stays, and what is left never puts two of the team's movers on one cell.
+    plain = CheckpointPolicy(tiny_checkpoint, seed=3)
+    yielding = CheckpointPolicy(tiny_checkpoint, seed=3, yield_to_priority=True)
+    world = GridWorld({"scenario": "tiny"})
+    neighbours = world.grid_map.neighbours(world.config.connectivity)
+    stopped = 0
+    for episode in range(6):
+        world.reset(seed=episode)
+        while not world.episode_over:
+            wanted, actions = plain.act(world), yielding.act(world)
+            changed = actions != wanted
+            assert (actions[changed] == 0).all()
+            stopped += int(changed.sum())
+            target = neighbours[world.hist[0], actions]
+            movers = world.active & (actions != 0) & (target >= 0)
+            assert np.unique(target[movers]).size == movers.sum()
+            world.step(actions)
+    assert stopped > 0  # conflicts did occur and were settled
+    code = cli.main(
+        ["evaluate", tiny_checkpoint, "--scenario", "tiny", "--episodes", "2", "--yield-conflicts"]
+    )
+    assert code == 0 and "sampled actions, yielding" in capsys.readouterr().out
