@@ -1,10 +1,11 @@
-# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 21 min at load
-# 2-5 on a 2-core CPU machine; one unseeded run), under agent_conflicts: yield, i.e. with the
-# one-step priority yielding our LRA* applies to itself. Held out with yielding (5 unseen maps x
-# 100 episodes): 96.9% sampled, 96.3% greedy (with seed: 1, 8 min at load 2: 96.6% / 96.1%); LRA*
-# 97.3% on the same episodes. With agent_order: index instead: 96.5% / 95.9% (22 min, load 4-5);
-# adding an lr decay to a tenth over 60k env steps: 96.3% / 95.5%. Under the paper's rules this
-# checkpoint gives 88.7% / 84.6% (crowded_1.yaml, trained under them, 91.2% / 84.7%).
+# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 15-19 min at
+# load 3-4 on a 2-core CPU machine; two runs, unseeded and seed: 1), under agent_conflicts:
+# yield, i.e. with the one-step priority yielding our LRA* applies to itself. Held out (5 unseen
+# maps x 100 episodes) with yielding: 97.2% / 96.9% (sampled / greedy) and 97.0% / 97.1%; under
+# the paper's rules with the team yielding (`abmapper evaluate --yield-conflicts`) 96.9% / 96.8%
+# and 97.0% / 97.0%. LRA* on the same episodes: 97.3% yielding, 97.1% under the paper's rules.
+# With the paper's oscillation (-0.3) and off-route (lambda 0.3) terms, three runs gave
+# 96.6-96.9% / 96.1-96.3%: both terms punish stepping aside for an obstacle and back.
 #   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
 abmapper-crowded-1-yield:
   run: ABMapper
@@ -16,7 +17,8 @@ abmapper-crowded-1-yield:
       scenario: crowded_1
       # Paper: static collision -5. With rewards x 0.1 that made staying the safest answer
       # on crowded I within 10-20 iterations (measured); -0.5 keeps agents exploring.
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # Paper: oscillation -0.3, off-route lambda 0.3; off here (measured, see above).
+      rewards: {scale: 0.1, static_collision: -0.5, oscillation: 0.0, off_route_lambda: 0.0}
       # Not in the paper: agents that contest a cell settle it by a random priority (README).
       agent_conflicts: yield
     num_env_runners: 0
