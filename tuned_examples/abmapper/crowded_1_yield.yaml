@@ -1,9 +1,10 @@
-# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 15-19 min at
-# load 3-4 on a 2-core CPU machine; two runs, unseeded and seed: 1), under agent_conflicts:
-# yield, i.e. with the one-step priority yielding our LRA* applies to itself. Held out (5 unseen
-# maps x 100 episodes) with yielding: 97.2% / 96.9% (sampled / greedy) and 97.0% / 97.1%; under
-# the paper's rules with the team yielding (`abmapper evaluate --yield-conflicts`) 96.9% / 96.8%
-# and 97.0% / 97.0%. LRA* on the same episodes: 97.3% yielding, 97.1% under the paper's rules.
+# Expect: env_runners/success_rate about 0.96 after 60 iterations (62k env steps, 13-19 min at
+# load 3-4 on a 2-core CPU machine; three runs: unseeded, seed: 1, seed: 2), under
+# agent_conflicts: yield, i.e. with the one-step priority yielding our LRA* applies to itself.
+# Held out (5 unseen maps x 100 episodes) with yielding, sampled / greedy: 97.2% / 96.9%,
+# 97.0% / 97.1%, 97.0% / 96.9%; under the paper's rules with the team yielding (`abmapper
+# evaluate --yield-conflicts`) 96.9%, 97.0%, 96.9% sampled. LRA* on the same episodes: 97.3%
+# yielding, 97.1% under the paper's rules.
 # With the paper's oscillation (-0.3) and off-route (lambda 0.3) terms, three runs gave
 # 96.6-96.9% / 96.1-96.3%: both terms punish stepping aside for an obstacle and back.
 #   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
