@@ -104,7 +104,5 @@ class CheckpointPolicy:
         pos = world.hist[0]
         target = world.grid_map.neighbours(world.config.connectivity)[pos, actions]
         wants = world.active & (actions != 0) & (target >= 0)
-        go = settle_by_priority(
-            pos, np.where(wants, target, pos), wants, self.rng.random(pos.size), world.grid_map
-        )
+        go = settle_by_priority(pos, target, wants, self.rng.random(pos.size), world.grid_map)
         return np.where(wants & ~go, 0, actions)

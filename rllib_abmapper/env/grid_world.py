@@ -278,9 +278,7 @@ class GridWorld:
         target = self._neighbours[pos, act]
         if cfg.agent_conflicts == "yield":
             wants = (act != 0) & (target >= 0)
-            go = settle_by_priority(
-                pos, np.where(wants, target, pos), wants, self.rng.random(self.num_agents), gm
-            )
+            go = settle_by_priority(pos, target, wants, self.rng.random(self.num_agents), gm)
             yielded = wants & ~go
             act = np.where(yielded, 0, act)
             target = np.where(yielded, pos, target)

@@ -61,7 +61,8 @@ def settle_by_priority(
 
     Args:
         src: `(K,)` flat cells the units are on.
-        dst: `(K,)` flat cells they want to enter (`src` for units that stay).
+        dst: `(K,)` flat cells they want to enter; read only where `moving` (so -1 for blocked
+            or staying units is fine).
         moving: `(K,)` bool, the units that want to move.
         priority: `(K,)` float, distinct almost surely (e.g. uniform draws).
         grid_map: the map.
@@ -69,6 +70,7 @@ def settle_by_priority(
     Returns:
         `(K,)` bool: `moving` with the yielding units cleared.
     """
+    dst = np.where(moving, dst, src)
     prio = np.where(moving, priority, -np.inf)
     best = np.full(grid_map.num_cells, -np.inf)
     np.maximum.at(best, dst, prio)
