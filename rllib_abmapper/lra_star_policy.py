@@ -81,7 +81,7 @@ class LRAStarPolicy:
         valid = cand >= 0
         safe = np.where(valid, cand, pos[:, None])
         valid[:, 1:] &= ~occupied[safe[:, 1:]]
-        dist = world.oracle.dist[world.slots[:, None], safe].astype(np.float64)
+        dist = world.routes.distance(safe).astype(np.float64)
         noise_width = np.minimum(self.agitation * self._blocked, self.max_agitation)
         score = dist + noise_width[:, None] * self.rng.random(cand.shape)
         score += _BACKTRACK_COST * (cand == world.hist[1][:, None])

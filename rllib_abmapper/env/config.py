@@ -84,6 +84,9 @@ class EnvConfig(BaseModel):
     budget_factor: float = Field(4.0, gt=0.0)
     done_fraction: float = Field(0.99, gt=0.0, le=1.0)
     finished_agents: Literal["block", "vanish"] = "block"
+    # "static": guidance paths and distances on the static map; "around_finished": re-planned
+    # around finished agents that block (env/agent_routes.py).
+    route_planning: Literal["static", "around_finished"] = "static"
     rewards: RewardConfig = RewardConfig()
     # Used by the learned models, stored with the scenario it was tuned for.
     z_neighbours: int = Field(3, ge=1)

@@ -9,6 +9,7 @@ One breadth-first search per goal (`scipy.sparse.csgraph`) replaces an A* per un
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 from scipy.sparse import csgraph
 
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
@@ -97,6 +98,30 @@ class DistanceOracle:
     def distance(self, goal: int) -> np.ndarray:
         """The `(H*W,)` distance row of one goal."""
         return self.dist[self.slots(np.asarray([goal]))[0]]
+
+    def tables_without(
+        self, goals: np.ndarray, blocked: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distance and next-cell tables of some goals on the map with extra cells blocked.
+
+        Not cached: the blocked cells (finished agents, say) belong to one episode.
+
+        Args:
+            goals: `(K,)` flat goal cells, none of them blocked.
+            blocked: `(H*W,)` bool, free cells no path may enter.
+
+        Returns:
+            `(dist, next)`, `(K, H*W)` int32 each, with the conventions of `dist`/`next`
+            (blocked cells read `UNREACHABLE` and point at themselves).
+        """
+        goals = np.asarray(goals, dtype=np.int64).ravel()
+        keep = sparse.diags((~blocked).astype(np.float64))
+        graph = (keep @ self._graph @ keep).tocsr()
+        graph.eliminate_zeros()
+        raw = csgraph.shortest_path(graph, method="D", unweighted=True, indices=goals)
+        raw[np.isinf(raw)] = UNREACHABLE
+        dist = raw.astype(np.int32)
+        return dist, self._next_cells(dist, goals)
 
     def _evict(self, live: np.ndarray) -> None:
         """Forgets every row whose goal is not in `live`, compacting the rest to the front."""

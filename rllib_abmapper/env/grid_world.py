@@ -30,6 +30,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from rllib_abmapper.env.agent_routes import AgentRoutes
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
 from rllib_abmapper.env.distance_fields import shared_oracle
 from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
@@ -171,6 +172,9 @@ class GridWorld:
                 f"{free} free cells; allowed: {allowed}"
             )
         self.oracle = shared_oracle(gm, cfg.connectivity)
+        # Around finished agents only where they stay on the grid.
+        planning = cfg.route_planning if cfg.finished_agents == "block" else "static"
+        self.routes = AgentRoutes(self.oracle, planning)
         self.obstacles = DynamicObstacles(
             gm,
             self.oracle,
@@ -221,8 +225,9 @@ class GridWorld:
         else:
             starts, goals = self._sample_tasks(self.rng)
         self.goals = goals
-        # Rows of the oracle's tables, one per agent (obstacle goals may share them).
-        self.slots = self.oracle.slots(goals)
+        self.routes.reset(goals)
+        # Rows of the oracle's static tables, one per agent (obstacle goals may share them).
+        self.slots = self.routes.slots
         self.initial_distance = self.oracle.dist[self.slots, starts].astype(np.int64)
         self.budget = np.maximum(
             1, np.ceil(self.config.budget_factor * self.initial_distance)
@@ -310,7 +315,7 @@ class GridWorld:
         reached = active & (new_pos == self.goals)
         reward += reached * rw.goal
         if rw.progress:
-            gained = self.oracle.dist[self.slots, pos] - self.oracle.dist[self.slots, new_pos]
+            gained = self.routes.distance(pos) - self.routes.distance(new_pos)
             reward += rw.progress * gained
         reward = np.where(active, reward * rw.scale, 0.0).astype(np.float32)
 
@@ -330,6 +335,7 @@ class GridWorld:
         terminated |= num_reached == self.num_agents  # also when done_fraction is 1.0
         truncated = not terminated and not (self.status == ACTIVE).any()
         self.episode_over = terminated or truncated
+        self.routes.update(new_pos, self.status == ACTIVE, reached)
         self._update_path()
         grid, vector = self._observe()
         return StepResult(grid, vector, reward, reached, timed_out, terminated, truncated)
@@ -423,7 +429,7 @@ class GridWorld:
         path = np.empty((self.num_agents, k + 1), dtype=np.int64)
         path[:, 0] = self.hist[0]
         for step in range(k):
-            path[:, step + 1] = self.oracle.next[self.slots, path[:, step]]
+            path[:, step + 1] = self.routes.next_cell(path[:, step])
         self._path = path
 
     def _off_route(self, new_pos: np.ndarray) -> np.ndarray:
@@ -437,7 +443,7 @@ class GridWorld:
         cfg = self.config
         active = self.status == ACTIVE
         frozen_blocking = ~active if cfg.finished_agents == "block" else np.zeros_like(active)
-        remaining = self.oracle.dist[self.slots, self.hist[0]]
+        remaining = self.routes.distance(self.hist[0])
         progress = remaining / np.maximum(self.initial_distance, 1)
         time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
         lags = cfg.trail_length

@@ -1,0 +1,116 @@
+"""Each agent's route to its goal: static shortest paths, or re-planned around finished agents.
+
+An agent that reached its goal stays there for good (`finished_agents: block`), so a shortest
+path through its cell is no path at all: the agents behind it are told to walk into a wall. With
+`route_planning: around_finished` every agent whose current shortest path runs through a newly
+finished agent gets its distance field re-computed on the map without the finished agents' cells,
+so its guidance path, sub-goal and remaining distance show the detour (the paper re-plans the
+guidance path around units in view; finished agents are the units that never move again).
+
+The re-planning is lazy and exact where it is read. Agent `i`'s tables are valid for the finished
+set at its last re-plan. A cell `c` finished since then can only change what `i` sees if `c` lies
+on a shortest path from `i`'s current cell `p`, i.e. `d_i(c) + d(c, p) = d_i(p)`; with the static
+distance `d(c, p)`, a lower bound of the true one, the test never misses such a cell. Each step
+tests the (agents x finished cells) pairs in one lookup and re-plans only the agents it flags: a
+few breadth-first searches per arrival. An agent walled in by finished agents keeps its static
+route (the only one its goal has), until a later arrival tests it again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rllib_abmapper.env.distance_fields import UNREACHABLE, DistanceOracle
+
+PLANNING_MODES = ("static", "around_finished")
+
+
+class AgentRoutes:
+    """Distance-to-goal and next-cell lookups for the `N` agents of one world.
+
+    Args:
+        oracle: the static distance tables of the world's map.
+        mode: `"static"` (shortest paths on the static map, the tables shared by every world) or
+            `"around_finished"` (module docstring).
+
+    Attributes:
+        replans: number of agent re-plans in the current episode (a diagnostic).
+    """
+
+    def __init__(self, oracle: DistanceOracle, mode: str = "static"):
+        if mode not in PLANNING_MODES:
+            raise ValueError(f"route_planning must be one of {PLANNING_MODES}, got {mode!r}")
+        self.oracle = oracle
+        self.mode = mode
+        self.replans = 0
+
+    def reset(self, goals: np.ndarray) -> None:
+        """Starts an episode with `(N,)` flat goal cells (no agent finished yet)."""
+        oracle = self.oracle
+        self.goals = goals
+        self.slots = oracle.slots(goals)
+        self._rows = np.arange(goals.size)
+        self.replans = 0
+        if self.mode == "static":
+            # Rows of the shared tables: no per-episode copy.
+            self.dist, self.next = oracle.dist, oracle.next
+            self._index = self.slots
+            return
+        self.dist = oracle.dist[self.slots]  # (N, H*W) copies, rewritten row by row
+        self.next = oracle.next[self.slots]
+        self._index = self._rows
+        self._blocked = np.zeros(oracle.grid_map.num_cells, dtype=bool)
+        self._finished: list[int] = []  # agent indices in order of arrival
+        self._version = np.zeros(goals.size, dtype=np.int64)  # finished count at last plan
+
+    def distance(self, cells: np.ndarray) -> np.ndarray:
+        """Moves from `cells` to each agent's goal: `(N,)` or `(N, K)` cells, same shape out."""
+        rows = self._index if cells.ndim == 1 else self._index[:, None]
+        return self.dist[rows, cells]
+
+    def next_cell(self, cells: np.ndarray) -> np.ndarray:
+        """`(N,)` the next cell on each agent's route from `(N,)` cells."""
+        return self.next[self._index, cells]
+
+    def update(self, pos: np.ndarray, active: np.ndarray, arrived: np.ndarray) -> None:
+        """Takes in this step's arrivals and re-plans the agents whose route they cut.
+
+        Args:
+            pos: `(N,)` flat cells now.
+            active: `(N,)` bool, agents still acting.
+            arrived: `(N,)` bool, agents that reached their goal in this step (they block).
+        """
+        if self.mode == "static":
+            return
+        new = np.flatnonzero(arrived)
+        if new.size:
+            self._finished.extend(new.tolist())
+            self._blocked[self.goals[new]] = True
+        total = len(self._finished)
+        stale = active & (self._version < total)
+        if not stale.any():
+            return
+        who = np.flatnonzero(stale)
+        finished = np.asarray(self._finished, dtype=np.int64)
+        cells = self.goals[finished]  # (F,)
+        here = pos[who]
+        d_here = self.dist[who, here]  # (S,)
+        d_cell = self.dist[who[:, None], cells[None, :]]  # (S, F)
+        # Static distance from each finished cell to each stale agent: row of the cell's goal.
+        d_between = self.oracle.dist[self.slots[finished][None, :], here[:, None]]  # (S, F)
+        newer = np.arange(total)[None, :] >= self._version[who][:, None]
+        on_route = newer & (d_cell + d_between == d_here[:, None]) & (d_here < UNREACHABLE)[:, None]
+        replan = who[on_route.any(axis=1)]
+        if replan.size == 0:
+            return
+        dist, nxt = self.oracle.tables_without(self.goals[replan], self._blocked)
+        reachable = dist[np.arange(replan.size), pos[replan]] < UNREACHABLE
+        walled = replan[~reachable]
+        if walled.size:
+            self.dist[walled] = self.oracle.dist[self.slots[walled]]
+            self.next[walled] = self.oracle.next[self.slots[walled]]
+        ok = replan[reachable]
+        self.dist[ok] = dist[reachable]
+        self.next[ok] = nxt[reachable]
+        self._version[replan] = total
+        self.replans += int(replan.size)
