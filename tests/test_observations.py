@@ -371,3 +371,31 @@ def test_obs_radius_sets_the_window_size_and_dtype_is_float32(encoding, radius):
     assert out.vector.dtype == np.float32 and out.rewards.dtype == np.float32
     assert np.isfinite(out.grid).all() and np.isfinite(out.vector).all()
     assert out.grid.min() >= 0.0 and out.grid.max() <= 1.0
+
+
+@pytest.mark.parametrize("encoding", ["default", "reference"])
+def test_waiting_entry_counts_steps_on_the_cell_and_resets_on_a_move(encoding):
+    # Agent 1 stands still; agent 0 walks into a wall (a failed move is a step on the cell too),
+    # then moves away.
+    world = scripted(
+        open_map(3, 6),
+        [[0, 0], [2, 0]],
+        [[0, 5], [2, 5]],
+        observation=encoding,
+        observe_waiting=True,
+    )
+    plain = scripted(open_map(3, 6), [[0, 0], [2, 0]], [[0, 5], [2, 5]], observation=encoding)
+    assert world.last_observation[1].shape[1] == plain.last_observation[1].shape[1] + 1
+    seen = []
+    for actions in [(UP, STAY)] * 12 + [(RIGHT, STAY)]:
+        out = act(world, *actions)
+        seen.append(out.vector[:, -1].tolist())
+    assert seen[0] == pytest.approx([0.1, 0.1])
+    assert seen[4] == pytest.approx([0.5, 0.5])
+    assert seen[11] == pytest.approx([1.0, 1.0])  # clipped at WAIT_SCALE steps
+    assert seen[12] == pytest.approx([0.0, 1.0])
+    # The other entries are those of the plain vector.
+    for actions in [(UP, STAY)] * 12 + [(RIGHT, STAY)]:
+        ref = act(plain, *actions)
+    np.testing.assert_array_equal(out.vector[:, :-1], ref.vector)
+    np.testing.assert_array_equal(out.grid, ref.grid)

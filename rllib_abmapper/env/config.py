@@ -77,6 +77,8 @@ class EnvConfig(BaseModel):
     observation: Literal["default", "reference"] = "default"
     trail_length: int = Field(3, ge=0, le=8)
     guidance_length: int = Field(7, ge=3, le=30)
+    # Append the steps an agent has stood still to its observation vector (not in the paper).
+    observe_waiting: bool = False
     # Tasks and episodes.
     start_placement: Literal["near_goal", "centre"] = "near_goal"
     goal_range: int = Field(6, ge=1)

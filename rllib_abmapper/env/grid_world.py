@@ -185,7 +185,9 @@ class GridWorld:
             # The obstacles' backtrack cost needs their last cell even without drawn trails.
             max(cfg.trail_length, 1),
         )
-        self.observer = ObservationBuilder(gm, cfg.obs_radius, cfg.observation, cfg.trail_length)
+        self.observer = ObservationBuilder(
+            gm, cfg.obs_radius, cfg.observation, cfg.trail_length, cfg.observe_waiting
+        )
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)
         self.episode_over = True  # no episode until reset()
@@ -253,6 +255,7 @@ class GridWorld:
         self.hist = np.repeat(starts[None], max(self.config.trail_length, 1) + 1, axis=0)
         self.status = np.zeros(n, dtype=np.int8)
         self.arrival = np.full(n, -1, dtype=np.int64)
+        self.waiting = np.zeros(n, dtype=np.int64)  # steps on the current cell
         self.collisions = np.zeros((3, n), dtype=np.int64)  # static, dynamic, agent
         self.episode_over = False
         self._update_path()
@@ -327,6 +330,7 @@ class GridWorld:
         self.status[reached] = REACHED
         self.status[timed_out] = TIMED_OUT
         self.arrival[reached] = self.t
+        self.waiting = np.where(new_pos == pos, self.waiting + 1, 0)
         self.hist[1:] = self.hist[:-1]
         self.hist[0] = new_pos
 
@@ -456,5 +460,6 @@ class GridWorld:
             self._path,
             progress,
             time_left,
+            self.waiting,
         )
         return self.last_observation

@@ -23,6 +23,11 @@ Cells outside the map read as static obstacles. Two encodings:
     vector (3,): `(dx / 20, dy / 20, atan2(dy, dx))` to the sub-goal, with `x` the column and
     `y` the row offset.
 
+With `waiting_entry` (env option `observe_waiting`, not in the paper) the vector gains one last
+entry in either encoding: the steps the agent has stood on its cell, over `WAIT_SCALE` (clipped to
+1). A memoryless policy cannot otherwise tell a fresh stop from a deadlock; LRA* keeps the same
+count to grow its agitation.
+
 All window gathering is one fancy-index into a sliding-window view of padded global layers; the
 per-agent pieces (path, sub-goal, removing an agent's own trail) are batched scatters.
 """
@@ -36,6 +41,7 @@ from rllib_abmapper.env.grid_map import GridMap
 
 ENCODINGS = ("default", "reference")
 SUBGOAL_AHEAD = 3
+WAIT_SCALE = 10
 
 
 class ObservationBuilder:
@@ -46,9 +52,17 @@ class ObservationBuilder:
         radius: window radius `r` (`V = 2r + 1`).
         encoding: `"default"` or `"reference"` (module docstring).
         trail_length: number of past positions drawn as fading trails.
+        waiting_entry: append the waiting time to the vector (module docstring).
     """
 
-    def __init__(self, grid_map: GridMap, radius: int, encoding: str, trail_length: int):
+    def __init__(
+        self,
+        grid_map: GridMap,
+        radius: int,
+        encoding: str,
+        trail_length: int,
+        waiting_entry: bool = False,
+    ):
         if encoding not in ENCODINGS:
             raise ValueError(f"observation must be one of {ENCODINGS}, got {encoding!r}")
         self.grid_map = grid_map
@@ -65,6 +79,11 @@ class ObservationBuilder:
         else:
             self.vector_low = np.array([-1, -1, -np.pi], dtype=np.float32)
             self.vector_high = np.array([1, 1, np.pi], dtype=np.float32)
+        self.waiting_entry = waiting_entry
+        if waiting_entry:
+            self.vector_size += 1
+            self.vector_low = np.append(self.vector_low, np.float32(0))
+            self.vector_high = np.append(self.vector_high, np.float32(1))
         h, w, r = grid_map.height, grid_map.width, radius
         c = self.num_channels
         ref = encoding == "reference"
@@ -99,6 +118,7 @@ class ObservationBuilder:
         path: np.ndarray,
         progress: np.ndarray,
         time_left: np.ndarray,
+        waiting: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations of every agent.
 
@@ -111,6 +131,7 @@ class ObservationBuilder:
             path: `(N, K + 1)` flat cells of each agent's guidance path, column 0 its own cell.
             progress: `(N,)` remaining over initial shortest-path distance.
             time_left: `(N,)` share of the step budget left.
+            waiting: `(N,)` steps each agent has stood on its cell (read with `waiting_entry`).
 
         Returns:
             `(grid, vector)`: `(N, C, V, V)` and `(N, D)` float32.
@@ -175,6 +196,8 @@ class ObservationBuilder:
             vector[:, 2] = np.arctan2(drow, dcol) / np.pi
             vector[:, 3] = np.minimum(progress, 2.0)
             vector[:, 4] = time_left
+        if self.waiting_entry:
+            vector[:, -1] = np.minimum(waiting, WAIT_SCALE) / WAIT_SCALE
         return grid, vector
 
     def _remove_own_trail(
