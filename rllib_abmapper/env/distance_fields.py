@@ -115,9 +115,17 @@ class DistanceOracle:
             (blocked cells read `UNREACHABLE` and point at themselves).
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
-        keep = sparse.diags((~blocked).astype(np.float64))
-        graph = (keep @ self._graph @ keep).tocsr()
-        graph.eliminate_zeros()
+        # The CSR arrays straight from the (H*W, A - 1) neighbour table, row-major, so that
+        # no sparse product or sort is needed: moves out of and into blocked cells are dropped.
+        table = self._neighbours[:, 1:]
+        edge = (table >= 0) & ~blocked[:, None]
+        edge &= ~blocked[np.where(edge, table, 0)]
+        indptr = np.zeros(table.shape[0] + 1, dtype=np.int32)
+        np.cumsum(edge.sum(axis=1), out=indptr[1:])
+        indices = table[edge].astype(np.int32)
+        graph = sparse.csr_matrix(
+            (np.ones(indices.size), indices, indptr), shape=(table.shape[0], table.shape[0])
+        )
         raw = csgraph.shortest_path(graph, method="D", unweighted=True, indices=goals)
         raw[np.isinf(raw)] = UNREACHABLE
         dist = raw.astype(np.int32)
