@@ -76,6 +76,7 @@ class CheckpointPolicy:
         self.rng = np.random.default_rng(seed)
         space = self.module.observation_space["grid"]
         self.expected = tuple(space.shape)
+        self.vector_size = int(self.module.observation_space["vector"].shape[-1])
 
     def act(self, world: GridWorld) -> np.ndarray:
         """`(N,)` actions for the world's last observation."""
@@ -84,6 +85,12 @@ class CheckpointPolicy:
             raise ConfigError(
                 f"checkpoint: the module was trained on observations of shape {self.expected} "
                 f"(agents, channels, view, view); this scenario gives {tuple(grid.shape)}"
+            )
+        if vector.shape[-1] != self.vector_size:
+            raise ConfigError(
+                f"checkpoint: the module was trained on observation vectors of size "
+                f"{self.vector_size}; this scenario gives {vector.shape[-1]} (observe_waiting "
+                "adds one entry: --set observe_waiting=true or false, as in training)"
             )
         obs = {
             k: torch.from_numpy(v)[None] for k, v in team_observation(world, grid, vector).items()

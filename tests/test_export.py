@@ -207,3 +207,13 @@ def test_checkpoint_policy_yielding_only_stops_conflicting_movers(tiny_checkpoin
         ["evaluate", tiny_checkpoint, "--scenario", "tiny", "--episodes", "2", "--yield-conflicts"]
     )
     assert code == 0 and "sampled actions, yielding" in capsys.readouterr().out
+
+
+def test_checkpoint_policy_names_a_vector_size_mismatch(tiny_checkpoint):
+    policy = CheckpointPolicy(tiny_checkpoint)
+    world = GridWorld({"scenario": "tiny", "observe_waiting": True})
+    world.reset(seed=0)
+    with pytest.raises(
+        ConfigError, match=r"vectors of size 5; this scenario gives 6.*observe_wait"
+    ):
+        policy.act(world)
