@@ -56,6 +56,23 @@ def test_a_finished_agent_in_the_way_reroutes_the_guidance_path_and_distance():
     np.testing.assert_allclose(vector[1, 3], 8 / 6)  # remaining over initial distance
 
 
+def test_an_agent_that_timed_out_in_the_way_is_routed_around_too():
+    # Budget 1 x 2 moves: agent 0 stands on (0, 3) for two steps and times out there.
+    world = scripted(
+        LOOP,
+        [[0, 3], [0, 0]],
+        [[0, 5], [0, 6]],
+        route_planning="around_finished",
+        budget_factor=1.0,
+    )
+    act(world, STAY, STAY)
+    assert world.routes.distance(world.hist[0])[1] == 6
+    act(world, STAY, STAY)
+    assert world.status.tolist() == [2, 0]  # timed out, active
+    assert world.routes.distance(world.hist[0])[1] == 8
+    assert (0, 3) not in path_cells(world, 1)
+
+
 def test_static_routes_keep_the_way_through_the_finished_agent():
     world = loop_world("static")
     act(world, RIGHT, STAY)
@@ -100,14 +117,15 @@ def test_routes_match_a_fresh_search_around_the_finished_agents(seed):
         world.reset()
         while not world.episode_over:
             world.step(policy.act(world))
-            blocked = np.zeros(world.grid_map.num_cells, dtype=bool)
-            blocked[world.goals[world.status == 1]] = True
             here = world.hist[0]
+            blocked = np.zeros(world.grid_map.num_cells, dtype=bool)
+            blocked[here[~world.active]] = True  # arrived and timed-out agents
             remaining = world.routes.distance(here)
             step_to = world.routes.next_cell(here)
             for i in np.flatnonzero(world.active):
-                fresh = bfs(world, int(world.goals[i]), blocked)
-                if fresh[here[i]] == UNREACHABLE:  # walled in: the static route stays
+                goal = int(world.goals[i])
+                fresh = bfs(world, goal, blocked)
+                if blocked[goal] or fresh[here[i]] == UNREACHABLE:  # walled in: static route
                     fresh = world.oracle.distance(int(world.goals[i]))
                 else:
                     assert not blocked[step_to[i]]

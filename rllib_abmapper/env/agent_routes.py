@@ -1,19 +1,21 @@
 """Each agent's route to its goal: static shortest paths, or re-planned around finished agents.
 
-An agent that reached its goal stays there for good (`finished_agents: block`), so a shortest
-path through its cell is no path at all: the agents behind it are told to walk into a wall. With
-`route_planning: around_finished` every agent whose current shortest path runs through a newly
-finished agent gets its distance field re-computed on the map without the finished agents' cells,
-so its guidance path, sub-goal and remaining distance show the detour (the paper re-plans the
-guidance path around units in view; finished agents are the units that never move again).
+A finished agent (on its goal, or out of budget) stays where it is for good (`finished_agents:
+block`), so a shortest path through its cell is no path at all: the agents behind it are told to
+walk into a wall. With `route_planning: around_finished` every agent whose current shortest path
+runs through a newly frozen cell gets its distance field re-computed on the map without the
+frozen cells, so its guidance path, sub-goal and remaining distance show the detour (the paper
+re-plans the guidance path around units in view; finished agents are the units that never move
+again).
 
-The re-planning is lazy and exact where it is read. Agent `i`'s tables are valid for the finished
-set at its last re-plan. A cell `c` finished since then can only change what `i` sees if `c` lies
-on a shortest path from `i`'s current cell `p`, i.e. `d_i(c) + d(c, p) = d_i(p)`; with the static
-distance `d(c, p)`, a lower bound of the true one, the test never misses such a cell. Each step
-tests the (agents x finished cells) pairs in one lookup and re-plans only the agents it flags: a
-few breadth-first searches per arrival. An agent walled in by finished agents keeps its static
-route (the only one its goal has), until a later arrival tests it again.
+The re-planning is lazy and exact where it is read. Agent `i`'s tables are valid for the frozen
+set at its last re-plan. A cell `c` frozen since then can only change what `i` sees if `c` lies on
+a shortest path from `i`'s current cell `p`: `d_i(c) + d(c, p) = d_i(p)`. The test uses the
+straight-line move count (Chebyshev, or Manhattan for 4-connected moves) for `d(c, p)`, a lower
+bound, so it never misses such a cell. Each step tests the (agents x frozen cells) pairs in one
+lookup and re-plans only the agents it flags: a few breadth-first searches per arrival. An agent
+walled in by frozen cells keeps its static route (the only one its goal has), until a later
+arrival tests it again.
 """
 
 from __future__ import annotations
@@ -60,8 +62,8 @@ class AgentRoutes:
         self.next = oracle.next[self.slots]
         self._index = self._rows
         self._blocked = np.zeros(oracle.grid_map.num_cells, dtype=bool)
-        self._finished: list[int] = []  # agent indices in order of arrival
-        self._version = np.zeros(goals.size, dtype=np.int64)  # finished count at last plan
+        self._frozen: list[int] = []  # frozen cells in the order they froze
+        self._version = np.zeros(goals.size, dtype=np.int64)  # frozen count at last plan
 
     def distance(self, cells: np.ndarray) -> np.ndarray:
         """Moves from `cells` to each agent's goal: `(N,)` or `(N, K)` cells, same shape out."""
@@ -72,34 +74,36 @@ class AgentRoutes:
         """`(N,)` the next cell on each agent's route from `(N,)` cells."""
         return self.next[self._index, cells]
 
-    def update(self, pos: np.ndarray, active: np.ndarray, arrived: np.ndarray) -> None:
-        """Takes in this step's arrivals and re-plans the agents whose route they cut.
+    def update(self, pos: np.ndarray, active: np.ndarray, frozen: np.ndarray) -> None:
+        """Takes in this step's finished agents and re-plans the agents whose route they cut.
 
         Args:
             pos: `(N,)` flat cells now.
             active: `(N,)` bool, agents still acting.
-            arrived: `(N,)` bool, agents that reached their goal in this step (they block).
+            frozen: `(N,)` bool, agents that finished in this step (arrived or timed out); they
+                block their cell from now on.
         """
         if self.mode == "static":
             return
-        new = np.flatnonzero(arrived)
-        if new.size:
-            self._finished.extend(new.tolist())
-            self._blocked[self.goals[new]] = True
-        total = len(self._finished)
+        if frozen.any():
+            cells = pos[frozen]
+            self._frozen.extend(cells.tolist())
+            self._blocked[cells] = True
+        total = len(self._frozen)
         stale = active & (self._version < total)
         if not stale.any():
             return
         who = np.flatnonzero(stale)
-        finished = np.asarray(self._finished, dtype=np.int64)
-        cells = self.goals[finished]  # (F,)
+        cells = np.asarray(self._frozen, dtype=np.int64)  # (F,)
         here = pos[who]
         d_here = self.dist[who, here]  # (S,)
         d_cell = self.dist[who[:, None], cells[None, :]]  # (S, F)
-        # Static distance from each finished cell to each stale agent: row of the cell's goal.
-        d_between = self.oracle.dist[self.slots[finished][None, :], here[:, None]]  # (S, F)
+        gm = self.oracle.grid_map
+        d_row = np.abs(gm.cell_rows[cells][None, :] - gm.cell_rows[here][:, None])  # (S, F)
+        d_col = np.abs(gm.cell_cols[cells][None, :] - gm.cell_cols[here][:, None])
+        d_between = np.maximum(d_row, d_col) if self.oracle.connectivity == 8 else d_row + d_col
         newer = np.arange(total)[None, :] >= self._version[who][:, None]
-        on_route = newer & (d_cell + d_between == d_here[:, None]) & (d_here < UNREACHABLE)[:, None]
+        on_route = newer & (d_cell + d_between <= d_here[:, None]) & (d_here < UNREACHABLE)[:, None]
         replan = who[on_route.any(axis=1)]
         if replan.size == 0:
             return

@@ -107,7 +107,7 @@ class DistanceOracle:
         Not cached: the blocked cells (finished agents, say) belong to one episode.
 
         Args:
-            goals: `(K,)` flat goal cells, none of them blocked.
+            goals: `(K,)` flat goal cells (a blocked goal is reached from nowhere).
             blocked: `(H*W,)` bool, free cells no path may enter.
 
         Returns:

@@ -339,7 +339,7 @@ class GridWorld:
         terminated |= num_reached == self.num_agents  # also when done_fraction is 1.0
         truncated = not terminated and not (self.status == ACTIVE).any()
         self.episode_over = terminated or truncated
-        self.routes.update(new_pos, self.status == ACTIVE, reached)
+        self.routes.update(new_pos, self.status == ACTIVE, reached | timed_out)
         self._update_path()
         grid, vector = self._observe()
         return StepResult(grid, vector, reward, reached, timed_out, terminated, truncated)
