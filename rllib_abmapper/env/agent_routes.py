@@ -14,8 +14,8 @@ a shortest path from `i`'s current cell `p`: `d_i(c) + d(c, p) = d_i(p)`. The te
 straight-line move count (Chebyshev, or Manhattan for 4-connected moves) for `d(c, p)`, a lower
 bound, so it never misses such a cell. Each step tests the (agents x frozen cells) pairs in one
 lookup and re-plans only the agents it flags: a few breadth-first searches per arrival. An agent
-walled in by frozen cells keeps its static route (the only one its goal has), until a later
-arrival tests it again.
+walled in by frozen cells keeps its static route, the only one its goal has, and is never
+re-planned again: frozen cells stay, so its part of the map never reaches its goal again.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ import numpy as np
 from rllib_abmapper.env.distance_fields import UNREACHABLE, DistanceOracle
 
 PLANNING_MODES = ("static", "around_finished")
+# Version of an agent walled in for good: newer than any count of frozen cells.
+_WALLED = np.iinfo(np.int64).max
 
 
 class AgentRoutes:
@@ -109,12 +111,12 @@ class AgentRoutes:
             return
         dist, nxt = self.oracle.tables_without(self.goals[replan], self._blocked)
         reachable = dist[np.arange(replan.size), pos[replan]] < UNREACHABLE
-        walled = replan[~reachable]
-        if walled.size:
-            self.dist[walled] = self.oracle.dist[self.slots[walled]]
-            self.next[walled] = self.oracle.next[self.slots[walled]]
         ok = replan[reachable]
         self.dist[ok] = dist[reachable]
         self.next[ok] = nxt[reachable]
-        self._version[replan] = total
+        self._version[ok] = total
+        walled = replan[~reachable]
+        self.dist[walled] = self.oracle.dist[self.slots[walled]]
+        self.next[walled] = self.oracle.next[self.slots[walled]]
+        self._version[walled] = _WALLED
         self.replans += int(replan.size)
