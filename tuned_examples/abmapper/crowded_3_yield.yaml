@@ -5,6 +5,8 @@
 # yielding (`abmapper evaluate --yield-conflicts`) 98.54% sampled. Our LRA* 98.58% on the same
 # episodes, the paper's AB-Mapper 89.17%. With the paper's oscillation and off-route terms (55
 # iterations, 51 min): 98.2% / 97.8%; crowded_3.yaml (paper's rules, 23 iterations): 96.9% / 95.8%.
+# Evaluated with --set route_planning=around_finished (routes re-planned around finished agents,
+# for LRA* too): 99.10% / 98.99% yielding, 99.12% team; LRA* 99.11% yielding, 99.08% paper's rules.
 #   abmapper train tuned_examples/abmapper/crowded_3_yield.yaml
 abmapper-crowded-3-yield:
   run: ABMapper
