@@ -39,6 +39,9 @@ class AgentRoutes:
 
     Attributes:
         replans: number of agent re-plans in the current episode (a diagnostic).
+
+    In `around_finished` mode each world holds its own two `(N, H*W)` int32 tables (2.7 MB each
+    for 175 agents on 60 x 65), copied from the shared ones at every reset.
     """
 
     def __init__(self, oracle: DistanceOracle, mode: str = "static"):
