@@ -18,7 +18,7 @@ SCENARIOS = ["tiny", "crowded_1"]
 
 def _greedy_actions(world: GridWorld) -> np.ndarray:
     """Shortest-path moves for every agent (finished agents get 0, ignored anyway)."""
-    nxt = world.oracle.next[world.slots, world.hist[0]]
+    nxt = world.routes.next_cell(world.hist[0])
     delta = np.stack(np.divmod(nxt, world.grid_map.width), axis=1) - world.positions
     match = (delta[:, None, :] == np.asarray(world.deltas)[None]).all(-1)
     return np.where(match.any(1), match.argmax(1), 0)

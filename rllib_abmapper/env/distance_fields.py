@@ -115,20 +115,7 @@ class DistanceOracle:
             (blocked cells read `UNREACHABLE` and point at themselves).
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
-        # The CSR arrays straight from the (H*W, A - 1) neighbour table, row-major, so that
-        # no sparse product or sort is needed: moves out of and into blocked cells are dropped.
-        table = self._neighbours[:, 1:]
-        edge = (table >= 0) & ~blocked[:, None]
-        edge &= ~blocked[np.where(edge, table, 0)]
-        indptr = np.zeros(table.shape[0] + 1, dtype=np.int32)
-        np.cumsum(edge.sum(axis=1), out=indptr[1:])
-        indices = table[edge].astype(np.int32)
-        graph = sparse.csr_matrix(
-            (np.ones(indices.size), indices, indptr), shape=(table.shape[0], table.shape[0])
-        )
-        raw = csgraph.shortest_path(graph, method="D", unweighted=True, indices=goals)
-        raw[np.isinf(raw)] = UNREACHABLE
-        dist = raw.astype(np.int32)
+        dist = self._distances(self.grid_map.move_graph(self.connectivity, blocked), goals)
         return dist, self._next_cells(dist, goals)
 
     def _evict(self, live: np.ndarray) -> None:
@@ -147,10 +134,15 @@ class DistanceOracle:
         self._goal_of[: kept.size] = goals
         self._used = kept.size
 
-    def _compute(self, goals: np.ndarray) -> None:
-        raw = csgraph.shortest_path(self._graph, method="D", unweighted=True, indices=goals)
+    @staticmethod
+    def _distances(graph: sparse.csr_matrix, goals: np.ndarray) -> np.ndarray:
+        """`(K, H*W)` int32 moves from every cell to each goal on `graph` (`UNREACHABLE` if none)."""
+        raw = csgraph.shortest_path(graph, method="D", unweighted=True, indices=goals)
         raw[np.isinf(raw)] = UNREACHABLE
-        dist = raw.astype(np.int32)
+        return raw.astype(np.int32)
+
+    def _compute(self, goals: np.ndarray) -> None:
+        dist = self._distances(self._graph, goals)
         rows = np.arange(self._used, self._used + goals.size)
         self.dist[rows] = dist
         self.next[rows] = self._next_cells(dist, goals)

@@ -107,18 +107,32 @@ class GridMap:
             self._cache[key] = table
         return self._cache[key]
 
-    def move_graph(self, connectivity: int) -> sparse.csr_matrix:
-        """Sparse `(H*W, H*W)` adjacency of one-step moves between free cells (unit weights)."""
+    def move_graph(self, connectivity: int, blocked: np.ndarray | None = None) -> sparse.csr_matrix:
+        """Sparse `(H*W, H*W)` adjacency of one-step moves between free cells (unit weights).
+
+        Args:
+            connectivity: 4 or 8.
+            blocked: optional `(H*W,)` bool, free cells no move may enter or leave (finished
+                agents, say); such graphs belong to one episode and are not cached.
+        """
         key = ("graph", connectivity)
-        if key not in self._cache:
-            table = self.neighbours(connectivity)[:, 1:]
-            src, slot = np.nonzero(table >= 0)
-            dst = table[src, slot]
-            data = np.ones(src.size, dtype=np.float64)
-            self._cache[key] = sparse.csr_matrix(
-                (data, (src, dst)), shape=(self.num_cells, self.num_cells)
-            )
-        return self._cache[key]
+        if blocked is None and key in self._cache:
+            return self._cache[key]
+        table = self.neighbours(connectivity)[:, 1:]
+        edge = table >= 0
+        if blocked is not None:
+            edge &= ~blocked[:, None]
+            edge &= ~blocked[np.where(edge, table, 0)]
+        # CSR arrays straight from the row-major table: no COO conversion or sort needed.
+        indptr = np.zeros(self.num_cells + 1, dtype=np.int32)
+        np.cumsum(edge.sum(axis=1), out=indptr[1:])
+        indices = table[edge].astype(np.int32)
+        graph = sparse.csr_matrix(
+            (np.ones(indices.size), indices, indptr), shape=(self.num_cells, self.num_cells)
+        )
+        if blocked is None:
+            self._cache[key] = graph
+        return graph
 
     def components(self, connectivity: int) -> np.ndarray:
         """`(H*W,)` int64 label of each free cell's connected component; -1 on obstacles."""

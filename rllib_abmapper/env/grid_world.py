@@ -228,9 +228,7 @@ class GridWorld:
             starts, goals = self._sample_tasks(self.rng)
         self.goals = goals
         self.routes.reset(goals)
-        # Rows of the oracle's static tables, one per agent (obstacle goals may share them).
-        self.slots = self.routes.slots
-        self.initial_distance = self.oracle.dist[self.slots, starts].astype(np.int64)
+        self.initial_distance = self.routes.distance(starts).astype(np.int64)
         self.budget = np.maximum(
             1, np.ceil(self.config.budget_factor * self.initial_distance)
         ).astype(np.int64)
