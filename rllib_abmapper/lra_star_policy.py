@@ -32,6 +32,9 @@ class LRAStarPolicy:
         max_agitation: cap of the noise width.
         yield_to_priority: settle contested cells by a random priority (module docstring).
         seed: seed of the policy's own random generator.
+        blocked_steps: what grows the agitation: `"own"`, the steps this policy chose to stay
+            (it drives the agents), or `"world"`, the steps each agent actually stood
+            (`GridWorld.waiting`), for labelling the states another policy drives the agents into.
 
     Example:
         >>> world = GridWorld({"scenario": "tiny", "seed": 0})
@@ -49,7 +52,11 @@ class LRAStarPolicy:
         max_agitation: float = 2.5,
         yield_to_priority: bool = True,
         seed: int | None = None,
+        blocked_steps: str = "own",
     ):
+        if blocked_steps not in ("own", "world"):
+            raise ValueError(f"blocked_steps must be 'own' or 'world', got {blocked_steps!r}")
+        self.blocked_steps = blocked_steps
         self.agitation = agitation
         self.max_agitation = max_agitation
         self.yield_to_priority = yield_to_priority
@@ -62,7 +69,9 @@ class LRAStarPolicy:
         n = world.num_agents
         pos = world.hist[0]
         active = world.active
-        if self._blocked is None or self._blocked.shape != (n,) or world.t == 0:
+        if self.blocked_steps == "world":
+            self._blocked = world.waiting
+        elif self._blocked is None or self._blocked.shape != (n,) or world.t == 0:
             self._blocked = np.zeros(n, dtype=np.int64)
 
         occupied = np.zeros(gm.num_cells, dtype=bool)
@@ -97,6 +106,6 @@ class LRAStarPolicy:
             moving = settle_by_priority(pos, target, choice != 0, self.rng.random(n), gm)
             choice = np.where(moving, choice, 0)
 
-        progressed = choice != 0
-        self._blocked = np.where(progressed, 0, self._blocked + 1)
+        if self.blocked_steps == "own":
+            self._blocked = np.where(choice != 0, 0, self._blocked + 1)
         return choice.astype(np.int64)

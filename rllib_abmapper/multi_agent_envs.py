@@ -33,6 +33,7 @@ from ray.rllib.env.env_context import EnvContext
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
 from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
+from rllib_abmapper.lra_star_policy import LRAStarPolicy
 
 #: The single RLlib agent id of `TeamMAPFEnv`.
 TEAM_AGENT_ID = "team"
@@ -102,7 +103,11 @@ class TeamMAPFEnv(_MAPFEnvBase):
     float32, `agent_dones` `(N,)` bool (reached or timed out, cumulative), `agent_reached` `(N,)`
     bool (cumulative, so `agent_dones & ~agent_reached` are the timed-out robots) and, on the last
     step, `episode_metrics` (`GridWorld.metrics()`). Reset infos carry the same arrays (zeros) so
-    every info of an episode has the same keys.
+    every info of an episode has the same keys. With `expert_actions: true` every info also has
+    `expert_actions` `(N,)` int64: the action LRA* (`LRAStarPolicy`, its agitation grown by the
+    steps each robot actually stood) takes for the observation returned with it, the labels of
+    ABMapper's imitation term. The expert draws from its own generator, so the episodes are the
+    same with and without it.
 
     Args:
         config: an `env_config` dict (RLlib passes an `EnvContext`), merged over its scenario.
@@ -135,6 +140,16 @@ class TeamMAPFEnv(_MAPFEnvBase):
         }
         self.possible_agents = [TEAM_AGENT_ID]
         self.agents = [TEAM_AGENT_ID]
+        self._expert: LRAStarPolicy | None = None
+        if world.config.expert_actions:
+            seed = world.config.seed
+            self._expert = LRAStarPolicy(
+                # On the world's yielding rule the world settles contests; under the paper's
+                # rule the expert yields as LRA* does when it drives the robots.
+                yield_to_priority=world.config.agent_conflicts == "fail",
+                seed=None if seed is None else seed + 1,
+                blocked_steps="world",
+            )
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -157,6 +172,7 @@ class TeamMAPFEnv(_MAPFEnvBase):
             "agent_dones": np.zeros(n, bool),
             "agent_reached": np.zeros(n, bool),
         }
+        self._add_expert_actions(info)
         return {TEAM_AGENT_ID: self._obs(grid, vector)}, {TEAM_AGENT_ID: info}
 
     def step(
@@ -206,6 +222,7 @@ class TeamMAPFEnv(_MAPFEnvBase):
         }
         if world.episode_over:
             info["episode_metrics"] = world.metrics()
+        self._add_expert_actions(info)
         obs = {TEAM_AGENT_ID: self._obs(out.grid, out.vector)}
         terminated, truncated = bool(out.terminated), bool(out.truncated)
         return (
@@ -218,6 +235,15 @@ class TeamMAPFEnv(_MAPFEnvBase):
 
     def _obs(self, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
         return team_observation(self.world, grid, vector)
+
+    def _add_expert_actions(self, info: dict[str, Any]) -> None:
+        if self._expert is None:
+            return
+        world = self.world
+        # After the last step no action is taken: zeros keep the keys of every info the same.
+        info["expert_actions"] = (
+            np.zeros(world.num_agents, np.int64) if world.episode_over else self._expert.act(world)
+        )
 
 
 class PerAgentMAPFEnv(_MAPFEnvBase):

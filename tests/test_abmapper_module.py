@@ -10,6 +10,7 @@ from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
 )
 from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
     PA_ADVANTAGES,
+    PA_EXPERT_ACTIONS,
     PA_TD_TARGETS,
     PA_VALUE_TARGETS,
     per_agent_gae,
@@ -284,6 +285,34 @@ def test_ppo_loss_on_hand_built_batch():
         clip_param=0.2,
     )
     assert half["policy_loss"].item() == pytest.approx(-1.0)
+
+
+def test_imitation_loss_on_hand_built_batch():
+    probs = torch.tensor([[[0.5, 0.25, 0.25], [0.2, 0.3, 0.5]]])
+    logits = torch.log(probs)
+    batch = {**hand_batch(), PA_EXPERT_ACTIONS: torch.tensor([[1, 2]])}
+    kwargs = {"loss": "ppo", "actor_weight": "advantage", "clip_param": 0.2}
+    actions = torch.tensor([[0, 0]])
+    q = torch.zeros(1, 2, 3)
+    out = abmapper_losses(logits, logits, q, actions, batch, torch.tensor([[True, True]]), **kwargs)
+    # Cross-entropy to the expert's action, averaged over the acting agents.
+    assert out["imitation_loss"].item() == pytest.approx(-(np.log(0.25) + np.log(0.5)) / 2)
+    assert out["expert_agreement"].item() == pytest.approx(0.5)  # agent 1's argmax is action 2
+    half = abmapper_losses(
+        logits, logits, q, actions, batch, torch.tensor([[False, True]]), **kwargs
+    )
+    assert half["imitation_loss"].item() == pytest.approx(-np.log(0.5))
+    # An expert action the module masked out is floored, not infinite.
+    masked = logits.clone()
+    masked[0, 0, 1] = -1e9
+    out = abmapper_losses(
+        masked, masked, q, actions, batch, torch.tensor([[True, False]]), **kwargs
+    )
+    assert out["imitation_loss"].item() == pytest.approx(20.0)
+    # Without labels there is no imitation term.
+    assert "imitation_loss" not in abmapper_losses(
+        logits, logits, q, actions, hand_batch(), torch.tensor([[True, True]]), **kwargs
+    )
 
 
 def test_ppo_clipping():

@@ -55,6 +55,29 @@ def test_learns_tiny_scenario(ray_session):
         algo.stop()
 
 
+def test_imitation_of_lra_star_speeds_up_learning(ray_session):
+    # Measured with seeds 1-3 on 2 cores: after 6 iterations success over the last 100 episodes
+    # is 0.38-0.39 with the imitation term, 0.15-0.21 without it (RL alone needs about 16
+    # iterations, test above); agreement with the expert rises from 0.14-0.31 to 0.53-0.56.
+    env = {"scenario": "tiny", "rewards": {"scale": 0.1}, "expert_actions": True}
+    cfg = (
+        tiny_config().environment(env_config=env).training(imitation_coeff=[[0, 2.0], [2048, 0.5]])
+    )
+    algo = cfg.build_algo()
+    try:
+        coeffs, agreement = [], []
+        for _ in range(6):
+            result = algo.train()
+            learner = result["learners"]["team"]
+            coeffs.append(float(learner["curr_imitation_coeff"]))
+            agreement.append(float(learner["expert_agreement"]))
+    finally:
+        algo.stop()
+    assert coeffs[:3] == pytest.approx([1.25, 0.5, 0.5])  # the schedule follows env steps
+    assert agreement[-1] > agreement[0] and agreement[-1] >= 0.45, agreement
+    assert result["env_runners"]["success_rate"] >= 0.3, result["env_runners"]["success_rate"]
+
+
 def test_target_critic_moves_by_tau_per_gradient_step(ray_session):
     cfg = tiny_config().training(
         train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1, tau=0.25
@@ -101,6 +124,25 @@ def test_bad_algorithm_settings_are_rejected():
         ABMapperConfig().environment(env_config={"num_agent": 3}).validate()
     with pytest.raises(ConfigError, match="tau"):
         ABMapperConfig().training(tau=2.0).validate()
+
+
+@pytest.mark.parametrize("bad", [-0.1, [[100, 1.0]], [[0, 1.0], [0, 0.0]], [[0, -1.0]], "on"])
+def test_bad_imitation_coeffs_are_rejected(bad):
+    cfg = tiny_config().environment(env_config={"scenario": "tiny", "expert_actions": True})
+    with pytest.raises(ConfigError, match="imitation_coeff: must be a number >= 0 or a schedule"):
+        cfg.training(imitation_coeff=bad).validate()
+
+
+def test_imitation_needs_expert_labels_from_the_env():
+    with pytest.raises(ConfigError, match=r"imitation_coeff needs .*env_config.expert_actions"):
+        tiny_config().training(imitation_coeff=0.5).validate()
+    labelled = {"scenario": "tiny", "expert_actions": True}
+    tiny_config().environment(env_config=labelled).training(imitation_coeff=0.5).validate()
+    # An annealed schedule that ends at 0 is valid; 0 alone switches the term off.
+    tiny_config().environment(env_config=labelled).training(
+        imitation_coeff=[[0, 1.0], [5000, 0.0]]
+    ).validate()
+    tiny_config().training(imitation_coeff=0.0).validate()
 
 
 def test_learning_rate_schedules_follow_env_steps(ray_session):

@@ -10,6 +10,7 @@ from ray.tune.registry import ENV_CREATOR, _global_registry
 import rllib_abmapper
 from rllib_abmapper import GridWorld, PerAgentMAPFEnv, TeamMAPFEnv, make_env_config
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.lra_star_policy import LRAStarPolicy
 from rllib_abmapper.multi_agent_envs import TEAM_AGENT_ID
 from rllib_abmapper.registration import ENV_NAMES
 
@@ -238,6 +239,59 @@ def test_team_and_per_agent_give_the_same_trajectory(scenario):
                     next(iter(p_info.values()))["episode_metrics"], nan_ok=True
                 )
                 break
+
+
+@pytest.mark.parametrize("conflicts", ["fail", "yield"])
+def test_expert_labels_are_lra_star_and_leave_the_episode_unchanged(conflicts):
+    cfg = {"scenario": "crowded_1", "agent_conflicts": conflicts, "seed": 3}
+    labelled = TeamMAPFEnv({**cfg, "expert_actions": True})
+    plain = TeamMAPFEnv(cfg)
+    twin = GridWorld(cfg)  # the world the expert's labels are checked on
+    expert = LRAStarPolicy(yield_to_priority=conflicts == "fail", seed=4, blocked_steps="world")
+    rng = np.random.default_rng(0)
+    l_obs, l_info = labelled.reset(seed=11)
+    plain.reset(seed=11)
+    twin.reset(seed=11)
+    followed = 0
+    while True:
+        labels = l_info[TEAM_AGENT_ID]["expert_actions"]
+        assert labels.shape == (twin.num_agents,) and labels.dtype == np.int64
+        np.testing.assert_array_equal(labels, expert.act(twin))
+        # The labels are for the state the learner drives the robots into: half random moves.
+        n = twin.num_agents
+        actions = np.where(rng.random(n) < 0.5, labels, rng.integers(0, twin.num_actions, n))
+        followed += int((actions == labels).sum())
+        l_obs, _, term, trunc, l_info = labelled.step({TEAM_AGENT_ID: actions})
+        p_obs, *_ = plain.step({TEAM_AGENT_ID: actions})
+        twin.step(actions)
+        # The expert has its own generator: the episode is the one without labels.
+        np.testing.assert_array_equal(labelled.world.positions, plain.world.positions)
+        np.testing.assert_array_equal(l_obs[TEAM_AGENT_ID]["grid"], p_obs[TEAM_AGENT_ID]["grid"])
+        if term["__all__"] or trunc["__all__"]:
+            assert (l_info[TEAM_AGENT_ID]["expert_actions"] == 0).all()
+            break
+    assert followed > 0
+
+
+def test_following_the_expert_labels_solves_the_scenario():
+    env = TeamMAPFEnv({"scenario": "crowded_1", "expert_actions": True, "seed": 0})
+    lra = GridWorld({"scenario": "crowded_1", "seed": 0})
+    lra_policy = LRAStarPolicy(seed=0)
+    ours, theirs = [], []
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        while True:
+            *_, term, trunc, info = env.step({TEAM_AGENT_ID: info[TEAM_AGENT_ID]["expert_actions"]})
+            if term["__all__"] or trunc["__all__"]:
+                break
+        ours.append(env.world.metrics()["success_rate"])
+        lra.reset(seed=seed)
+        while not lra.episode_over:
+            lra.step(lra_policy.act(lra))
+        theirs.append(lra.metrics()["success_rate"])
+    # The labels are LRA*'s own decisions when the robots follow them.
+    assert np.mean(ours) >= 0.9, ours
+    assert np.mean(ours) == pytest.approx(np.mean(theirs), abs=0.03)
 
 
 # ---------------------------------------------------------------------------------------------

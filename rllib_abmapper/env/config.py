@@ -94,6 +94,9 @@ class EnvConfig(BaseModel):
     z_neighbours: int = Field(3, ge=1)
     # RLlib front-ends.
     team_reward: Literal["mean", "sum"] = "mean"
+    # TeamMAPFEnv adds LRA*'s action for each robot's observation to its infos, the labels of
+    # ABMapper's `imitation_coeff` term (not in the paper; PRIMAL-style imitation).
+    expert_actions: bool = False
     flatten_observations: bool = False
     seed: int | None = None
 

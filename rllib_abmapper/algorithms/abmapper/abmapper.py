@@ -54,6 +54,7 @@ class ABMapperConfig(PPOConfig):
         self.tau = 0.001
         self.loss = "ppo"
         self.actor_weight = "advantage"
+        self.imitation_coeff = 0.0
         self.entropy_coeff = 0.01
         self.use_kl_loss = False
         self.vf_loss_coeff = 0.5
@@ -72,9 +73,15 @@ class ABMapperConfig(PPOConfig):
         tau: float = NotProvided,
         loss: str = NotProvided,
         actor_weight: str = NotProvided,
+        imitation_coeff: float | list = NotProvided,
         **kwargs: Any,
     ) -> ABMapperConfig:
-        """PPO's training settings plus the actor/critic learning rates, tau and the loss."""
+        """PPO's training settings plus the actor/critic learning rates, tau and the loss.
+
+        `imitation_coeff` (default 0, off) weights a cross-entropy to the expert's actions the env
+        puts in its infos (`env_config.expert_actions: true`): a number, or a schedule
+        `[[0, c0], [env_steps, c1], ...]` as for `entropy_coeff` (see `ABMapperTorchLearner`).
+        """
         super().training(**kwargs)
         for name, value in (
             ("actor_lr", actor_lr),
@@ -82,6 +89,7 @@ class ABMapperConfig(PPOConfig):
             ("tau", tau),
             ("loss", loss),
             ("actor_weight", actor_weight),
+            ("imitation_coeff", imitation_coeff),
         ):
             if value is not NotProvided:
                 setattr(self, name, value)
@@ -111,21 +119,34 @@ class ABMapperConfig(PPOConfig):
         )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
+        if not _is_coeff_or_schedule(self.imitation_coeff):
+            errors.append(
+                "imitation_coeff: must be a number >= 0 or a schedule [[0, c0], [env_steps, c1], "
+                f"...] (RLlib's piecewise-linear format), got {self.imitation_coeff!r}"
+            )
         if errors:
             raise ConfigError("ABMapper config: " + "; ".join(errors))
         if self.env in ENV_NAMES.values():
             env_cfg = make_env_config(self.env_config)
+            if self.imitation_coeff != 0.0 and not (
+                self.env == ENV_NAMES["team"] and env_cfg.expert_actions
+            ):
+                raise ConfigError(
+                    "ABMapper config: imitation_coeff needs expert labels: set "
+                    "env_config.expert_actions: true on the team env (abmapper_team)"
+                )
             # The attention critic's z belongs to the scenario unless the user set it.
             if "z_neighbours" not in self._model_config:
                 self._model_config = {**self._model_config, "z_neighbours": env_cfg.z_neighbours}
         parse_model_config(self._model_config)
 
 
-def _is_lr_or_schedule(value: Any) -> bool:
+def _is_lr_or_schedule(value: Any, allow_zero: bool = False) -> bool:
     """A positive number, or `[[0, lr], [t1, lr1], ...]` with ascending steps, all lrs > 0."""
 
     def positive(x: Any) -> bool:
-        return isinstance(x, int | float) and not isinstance(x, bool) and x > 0
+        number = isinstance(x, int | float) and not isinstance(x, bool)
+        return number and (x >= 0 if allow_zero else x > 0)
 
     if positive(value):
         return True
@@ -140,6 +161,11 @@ def _is_lr_or_schedule(value: Any) -> bool:
         and all(a < b for a, b in itertools.pairwise(steps))
         and all(positive(p[1]) for p in value)
     )
+
+
+def _is_coeff_or_schedule(value: Any) -> bool:
+    """As `_is_lr_or_schedule`, with 0 allowed (a coefficient switched off, or annealed to 0)."""
+    return _is_lr_or_schedule(value, allow_zero=True)
 
 
 class ABMapper(PPO):

@@ -8,6 +8,11 @@ Two losses on the same networks (`loss` in `ABMapperConfig.training`):
   actor `-log pi(a_j | o_j) * w` with `w = y` (`actor_weight: target`, as written in the paper)
   or `w = Q_j(a_j) - sum_a pi(a|o_j) Q_j(a)` (`actor_weight: advantage`, baseline-subtracted).
 
+With `imitation_coeff` > 0 (a number or an RLlib schedule over env steps) the loss adds
+`imitation_coeff * -log pi(a_expert | o_j)`, the cross-entropy to the expert's action in the
+batch (`pa_expert_actions`, LRA*'s labels from the env's infos): behaviour cloning of the classical
+planner mixed into the RL loss, as PRIMAL mixes imitation into its RL (not in the paper).
+
 Every term is averaged over the agents acting at that step (`pa_mask`). The actor and the critic
 have their own Adam optimizers and learning rates (`actor_lr`, `critic_lr`); the target critic
 follows the critic by a soft update with `tau` after every gradient step.
@@ -23,16 +28,22 @@ from ray.rllib.connectors.learner import GeneralAdvantageEstimation
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.lambda_defaultdict import LambdaDefaultDict
+from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
+from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
 from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
     PA_ADVANTAGES,
+    PA_EXPERT_ACTIONS,
     PA_TD_TARGETS,
     PA_VALUE_TARGETS,
     PerAgentTargets,
     acting_mask,
 )
+
+_MIN_EXPERT_LOGP = -20.0
 
 
 def soft_update(pairs: list[tuple[torch.nn.Module, torch.nn.Module]], tau: float) -> None:
@@ -67,14 +78,16 @@ def abmapper_losses(
         old_logits: `(B, N, A)` logits the actions were sampled with.
         q: `(B, N, A)` current critic Q-values.
         actions: `(B, N)` taken actions.
-        batch: holds `pa_advantages`, `pa_value_targets`, `pa_td_targets` `(B, N)`.
+        batch: holds `pa_advantages`, `pa_value_targets`, `pa_td_targets` `(B, N)`, and
+            `pa_expert_actions` `(B, N)` when it has expert labels.
         mask: `(B, N)` bool, agents acting at that step.
         loss: `ppo` or `actor_critic`.
         actor_weight: for `actor_critic`, `target` or `advantage`.
         clip_param: PPO's clip range.
 
     Returns:
-        `policy_loss`, `critic_loss`, `entropy`, plus diagnostics.
+        `policy_loss`, `critic_loss`, `entropy`, `imitation_loss` (with expert labels), plus
+        diagnostics.
     """
     a = actions.long().unsqueeze(-1)
     logp_all = F.log_softmax(logits, dim=-1)
@@ -83,6 +96,15 @@ def abmapper_losses(
     entropy = -(probs * logp_all).sum(-1)
     q_taken = q.gather(-1, a).squeeze(-1)
     out: dict[str, torch.Tensor] = {"entropy": masked_mean(entropy, mask)}
+    if PA_EXPERT_ACTIONS in batch:
+        expert = batch[PA_EXPERT_ACTIONS].long().unsqueeze(-1)
+        # Floored: an expert action the module masks out (a move into a held cell) cannot be
+        # learned and must not blow the loss up.
+        expert_logp = logp_all.gather(-1, expert).squeeze(-1).clamp(min=_MIN_EXPERT_LOGP)
+        out["imitation_loss"] = -masked_mean(expert_logp, mask)
+        out["expert_agreement"] = masked_mean(
+            (logits.argmax(-1) == expert.squeeze(-1)).float(), mask
+        )
     if loss == "ppo":
         old_logp = F.log_softmax(old_logits, dim=-1).gather(-1, a).squeeze(-1)
         ratio = torch.exp(logp - old_logp)
@@ -111,6 +133,15 @@ class ABMapperTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
+        self.imitation_coeff_schedulers_per_module = LambdaDefaultDict(
+            lambda module_id: Scheduler(
+                fixed_value_or_schedule=self.config.get_config_for_module(
+                    module_id
+                ).imitation_coeff,
+                framework=self.framework,
+                device=self._device,
+            )
+        )
         for module_id in self.module.keys():  # noqa: SIM118 (MultiRLModule is not iterable)
             module = self.module[module_id].unwrapped()
             if isinstance(module, TargetNetworkAPI):
@@ -123,6 +154,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
                     gamma=self.config.gamma,
                     lambda_=self.config.lambda_,
                     td_targets=self.config.loss == "actor_critic",
+                    imitation=self.config.imitation_coeff != 0.0,
                 )
             )
 
@@ -172,6 +204,9 @@ class ABMapperTorchLearner(PPOTorchLearner):
             + config.vf_loss_coeff * terms["critic_loss"]
             - entropy_coeff * terms["entropy"]
         )
+        if "imitation_loss" in terms:
+            scheduler = self.imitation_coeff_schedulers_per_module[module_id]
+            total = total + scheduler.get_current_value() * terms["imitation_loss"]
         self.metrics.log_dict(
             {
                 **{k: v.detach() for k, v in terms.items()},
@@ -181,6 +216,17 @@ class ABMapperTorchLearner(PPOTorchLearner):
             window=1,
         )
         return total
+
+    @override(PPOTorchLearner)
+    def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
+        super().after_gradient_based_update(timesteps=timesteps)
+        if self.config.imitation_coeff == 0.0:
+            return
+        for module_id in self.module.keys():  # noqa: SIM118 (MultiRLModule is not iterable)
+            coeff = self.imitation_coeff_schedulers_per_module[module_id].update(
+                timestep=timesteps.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)
+            )
+            self.metrics.log_value((module_id, "curr_imitation_coeff"), coeff, window=1)
 
     @override(PPOTorchLearner)
     def apply_gradients(self, gradients_dict: dict) -> None:

@@ -10,7 +10,9 @@ agents with their own rewards, terminations and values. The team env puts `agent
   taken (the paper's actor-critic loss; zeros, and no target-critic pass, when `td_targets` is
   off, as for the PPO loss);
 * `pa_mask`: the agent was acting at that step (finished agents and RLlib's artificial last
-  step of each episode chunk are masked out of every loss).
+  step of each episode chunk are masked out of every loss);
+* `pa_expert_actions` (only with `imitation`): the expert's action for each agent's observation,
+  from `infos["team"]["expert_actions"]` (`TeamMAPFEnv` with `expert_actions: true`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ PA_ADVANTAGES = "pa_advantages"
 PA_VALUE_TARGETS = "pa_value_targets"
 PA_TD_TARGETS = "pa_td_targets"
 PA_MASK = "pa_mask"
+PA_EXPERT_ACTIONS = "pa_expert_actions"
 
 
 def per_agent_gae(
@@ -88,6 +91,32 @@ def episode_chunks(
         start += length
 
 
+def expert_action_rows(episodes: list, n: int) -> np.ndarray:
+    """`(rows, N)` int64: the expert's actions for every row of the batch, in row order.
+
+    The info returned with observation t carries the labels for it; the artificial last step of a
+    chunk, masked out of every loss, reads zeros where it has no info.
+
+    Raises:
+        ValueError: an info lacks `expert_actions` (the env was not built to emit them).
+    """
+    out = []
+    for ep in episodes:
+        infos = ep.get_infos()
+        for t in range(len(ep)):
+            info = infos[t] if t < len(infos) else {}
+            if not isinstance(info, dict) or "expert_actions" not in info:
+                if t == len(ep) - 1:
+                    out.append(np.zeros(n, np.int64))
+                    continue
+                raise ValueError(
+                    "imitation_coeff > 0 needs expert labels in infos['team']['expert_actions']: "
+                    "set env_config.expert_actions: true (TeamMAPFEnv), or emit them from your env"
+                )
+            out.append(np.asarray(info["expert_actions"], dtype=np.int64))
+    return np.stack(out) if out else np.zeros((0, n), np.int64)
+
+
 def acting_mask(batch: dict[str, Any]) -> torch.Tensor:
     """`(B, N)` bool: `pa_mask`, and RLlib's row loss mask where it has one."""
     mask = batch[PA_MASK]
@@ -107,10 +136,12 @@ class PerAgentTargets(ConnectorV2):
         gamma: float,
         lambda_: float,
         td_targets: bool = True,
+        imitation: bool = False,
         **kwargs: Any,
     ):
         super().__init__(input_observation_space, input_action_space, **kwargs)
         self.gamma, self.lambda_, self.td_targets = gamma, lambda_, td_targets
+        self.imitation = imitation
 
     @override(ConnectorV2)
     def __call__(self, *, rl_module: Any, episodes: list, batch: dict, **kwargs: Any) -> dict:
@@ -152,6 +183,10 @@ class PerAgentTargets(ConnectorV2):
                 a = cols[PA_ADVANTAGES]
                 cols[PA_ADVANTAGES] = (a - a[m].mean()) / max(1e-4, float(a[m].std()))
             device = values_device(module)
+            if self.imitation:
+                module_batch[PA_EXPERT_ACTIONS] = torch.as_tensor(
+                    expert_action_rows(eps, values.shape[1]), device=device
+                )
             for key, arr in cols.items():
                 module_batch[key] = torch.as_tensor(
                     arr if arr.dtype == bool else arr.astype(np.float32), device=device
