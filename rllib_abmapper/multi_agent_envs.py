@@ -32,6 +32,7 @@ import numpy as np
 from ray.rllib.env.env_context import EnvContext
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
+from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
 from rllib_abmapper.lra_star_policy import LRAStarPolicy
 
@@ -270,6 +271,11 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
     def __init__(self, config: EnvConfigLike = None):
         super().__init__(config)
         world = self.world
+        if world.config.expert_actions:
+            raise ConfigError(
+                "expert_actions: only the team env (abmapper_team, TeamMAPFEnv) adds expert "
+                "labels to its infos; allowed here: false"
+            )
         obs = world.observer
         c, v = obs.num_channels, obs.size
         self.flatten = bool(world.config.flatten_observations)

@@ -273,6 +273,11 @@ def test_expert_labels_are_lra_star_and_leave_the_episode_unchanged(conflicts):
     assert followed > 0
 
 
+def test_per_agent_env_rejects_expert_labels():
+    with pytest.raises(ConfigError, match="expert_actions: only the team env"):
+        PerAgentMAPFEnv({"scenario": "tiny", "expert_actions": True})
+
+
 def test_following_the_expert_labels_solves_the_scenario():
     env = TeamMAPFEnv({"scenario": "crowded_1", "expert_actions": True, "seed": 0})
     lra = GridWorld({"scenario": "crowded_1", "seed": 0})

@@ -7,8 +7,8 @@
 # yielding, 97.1% under the paper's rules.
 # Evaluated with --set route_planning=around_finished (routes re-planned around finished agents,
 # for LRA* too), the unseeded run: 97.6% yielding, 97.55% team; LRA* 97.7% / 97.8%. Training with
-# it (env_config.route_planning: around_finished), alone or with one of seven other changes
-# (README), gave the same: 97.35-97.61% yielding over eight runs.
+# it (env_config.route_planning: around_finished), alone or with one of ten other changes
+# (README; imitation of LRA* among them), gave the same: 97.35-97.61% yielding over eleven runs.
 # With the paper's oscillation (-0.3) and off-route (lambda 0.3) terms, three runs gave
 # 96.6-96.9% / 96.1-96.3%: both terms punish stepping aside for an obstacle and back.
 #   abmapper train tuned_examples/abmapper/crowded_1_yield.yaml
