@@ -166,6 +166,9 @@ class TeamMAPFEnv(_MAPFEnvBase):
         """
         super().reset(seed=seed, options=options)  # seeds gym's np_random for API parity
         grid, vector = self.world.reset(seed=seed, options=options)
+        if self._expert is not None and seed is not None:
+            # The same seed gives the same labels too, not only the same episode.
+            self._expert.rng = np.random.default_rng([seed, 1])
         self._needs_reset = False
         n = self.world.num_agents
         info = {

@@ -247,7 +247,8 @@ def test_expert_labels_are_lra_star_and_leave_the_episode_unchanged(conflicts):
     labelled = TeamMAPFEnv({**cfg, "expert_actions": True})
     plain = TeamMAPFEnv(cfg)
     twin = GridWorld(cfg)  # the world the expert's labels are checked on
-    expert = LRAStarPolicy(yield_to_priority=conflicts == "fail", seed=4, blocked_steps="world")
+    expert = LRAStarPolicy(yield_to_priority=conflicts == "fail", blocked_steps="world")
+    expert.rng = np.random.default_rng([11, 1])  # what reset(seed=11) gives the env's expert
     rng = np.random.default_rng(0)
     l_obs, l_info = labelled.reset(seed=11)
     plain.reset(seed=11)
@@ -271,6 +272,19 @@ def test_expert_labels_are_lra_star_and_leave_the_episode_unchanged(conflicts):
             assert (l_info[TEAM_AGENT_ID]["expert_actions"] == 0).all()
             break
     assert followed > 0
+
+    def labels_of(env, steps=15):
+        _, info = env.reset(seed=11)
+        out = [info[TEAM_AGENT_ID]["expert_actions"]]
+        for _ in range(steps):  # stay: blocked counts and agitation noise grow
+            *_, info = env.step({TEAM_AGENT_ID: np.zeros(twin.num_agents, np.int64)})
+            out.append(info[TEAM_AGENT_ID]["expert_actions"])
+        return np.stack(out)
+
+    # Reset with the same seed: the same labels, in this env and in a fresh one.
+    again = labels_of(labelled)
+    np.testing.assert_array_equal(again, labels_of(labelled))
+    np.testing.assert_array_equal(again, labels_of(TeamMAPFEnv({**cfg, "expert_actions": True})))
 
 
 def test_per_agent_env_rejects_expert_labels():
