@@ -23,6 +23,10 @@ env step (`TeamMAPFEnv`'s layout), and the learner reads per-agent rewards and d
   that acted; `infos["team"]` has `agent_rewards` `(N,)` and `agent_dones` `(N,)` (True where a
   row is not acting: not joined, finished, left; an agent cut off only by the end of the whole
   episode stays False so its value bootstraps), plus `agent_alive` `(N,)`.
+* Expert labels (optional, for ABMapper's `imitation_coeff`): with `expert_key`, every acting
+  agent's info must hold an action of its `Discrete` space under that key (the action an expert
+  of your own takes for the observation returned with it); they become `expert_actions` `(N,)`
+  in `infos["team"]`, zeros in rows that do not act.
 """
 
 from __future__ import annotations
@@ -98,6 +102,8 @@ class TeamWrapper(MultiAgentEnv):
         team_reward: `"mean"` or `"sum"` over the agents that acted.
         max_agents: rows `N`; at least the number of possible agents (more pads further, e.g.
             to reuse a module trained with a larger team).
+        expert_key: info key of an acting agent's expert action (module docstring); None for no
+            labels.
 
     Raises:
         ValueError: an agent's observation space is not an image `Box`, or differs from the
@@ -112,6 +118,7 @@ class TeamWrapper(MultiAgentEnv):
         position_key: str = "position",
         team_reward: str = "mean",
         max_agents: int | None = None,
+        expert_key: str | None = None,
     ):
         if image_layout not in IMAGE_LAYOUTS:
             raise ValueError(f"image_layout: {image_layout!r} is not one of {IMAGE_LAYOUTS}")
@@ -128,6 +135,7 @@ class TeamWrapper(MultiAgentEnv):
                 "possible agents"
             )
         self.team_size, self.position_key, self.team_reward = n, position_key, team_reward
+        self.expert_key = expert_key
         self._check_spaces(image_layout)
 
         c, h, w = self.image_shape
@@ -221,6 +229,7 @@ class TeamWrapper(MultiAgentEnv):
             "agent_dones": ~alive,
             "agent_alive": alive,
         }
+        self._add_expert_actions(info, infos or {})
         return {TEAM_AGENT_ID: team_obs}, {TEAM_AGENT_ID: info}
 
     def step(
@@ -273,6 +282,7 @@ class TeamWrapper(MultiAgentEnv):
             ]
             dones[cut] = False
         info = {"agent_rewards": agent_rewards, "agent_dones": dones, "agent_alive": alive}
+        self._add_expert_actions(info, infos or {})
         self._needs_reset = terminated or truncated
         return (
             {TEAM_AGENT_ID: team_obs},
@@ -339,6 +349,29 @@ class TeamWrapper(MultiAgentEnv):
             },
             alive,
         )
+
+    def _add_expert_actions(self, info: dict[str, Any], infos: Mapping[Any, Any]) -> None:
+        """Puts the acting agents' expert actions into the team info as `(N,)` int64."""
+        if self.expert_key is None:
+            return
+        labels = np.zeros(self.team_size, np.int64)
+        for aid in self._acting:
+            agent_info = infos.get(aid)
+            if not isinstance(agent_info, Mapping) or self.expert_key not in agent_info:
+                raise ValueError(
+                    f"TeamWrapper: expert_key {self.expert_key!r}: the info of acting agent "
+                    f"{aid!r} has no such entry; every acting agent needs a label (an action "
+                    "of its Discrete space)"
+                )
+            value = int(agent_info[self.expert_key]) - self.action_start
+            if not 0 <= value < self.num_actions:
+                raise ValueError(
+                    f"TeamWrapper: expert_key {self.expert_key!r} of agent {aid!r}: "
+                    f"{agent_info[self.expert_key]!r} is not an action in "
+                    f"{self.action_start}..{self.action_start + self.num_actions - 1}"
+                )
+            labels[self._slot[aid]] = value
+        info["expert_actions"] = labels
 
     def render(self) -> Any:
         """The wrapped env's render."""

@@ -16,7 +16,7 @@ from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
 import rllib_abmapper
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import PA_MASK
+from rllib_abmapper.algorithms.abmapper.per_agent_targets import PA_EXPERT_ACTIONS, PA_MASK
 from rllib_abmapper.examples.join_leave_grid import JoinLeaveGridEnv
 from rllib_abmapper.team_wrapper import TEAM_AGENT_ID, TeamWrapper, register_team_env
 
@@ -32,6 +32,21 @@ class RecordingPettingZooEnv(ParallelPettingZooEnv):
         out = super().step(action_dict)
         self.last_obs, self.last_infos = out[0], out[4]
         return out
+
+
+class LabelledJoinLeaveGridEnv(JoinLeaveGridEnv):
+    """The example env with an expert of our own in the infos: a step along the larger gap."""
+
+    def _infos(self, robots):
+        infos = super()._infos(robots)
+        for i in robots:
+            dr, dc = self.goal[i] - self.pos[i]
+            if abs(dr) >= abs(dc) and dr:
+                action = 1 if dr < 0 else 3
+            else:
+                action = 0 if not dc else (2 if dc > 0 else 4)
+            infos[self.possible_agents[i]]["expert"] = action
+        return infos
 
 
 def wrapped(**env_kwargs):
@@ -247,6 +262,45 @@ def test_bad_team_actions_are_rejected():
         env.step({TEAM_AGENT_ID: np.full(6, 5)})
 
 
+def test_expert_labels_reach_their_slots():
+    raw = RecordingPettingZooEnv(LabelledJoinLeaveGridEnv(seed=0))
+    env = TeamWrapper(raw, expert_key="expert")
+    rng = np.random.default_rng(0)
+    _, info = env.reset(seed=1)
+    seen = 0
+    while True:
+        labels = info[TEAM_AGENT_ID]["expert_actions"]
+        assert labels.shape == (env.team_size,) and labels.dtype == np.int64
+        acting = {env._slot[aid] for aid in env._acting}
+        for aid in env._acting:
+            assert labels[env._slot[aid]] == raw.last_infos[aid]["expert"]
+            seen += 1
+        assert not labels[[i for i in range(env.team_size) if i not in acting]].any()
+        _, _, term, trunc, info = env.step(
+            {TEAM_AGENT_ID: rng.integers(0, env.num_actions, env.team_size)}
+        )
+        if term["__all__"] or trunc["__all__"]:
+            break
+    assert seen > 0
+
+
+def test_missing_or_bad_expert_labels_are_named():
+    env = TeamWrapper(RecordingPettingZooEnv(JoinLeaveGridEnv(seed=0)), expert_key="expert")
+    with pytest.raises(ValueError, match="expert_key 'expert': the info of acting agent 'robot_"):
+        env.reset(seed=0)
+
+    class OutOfRange(LabelledJoinLeaveGridEnv):
+        def _infos(self, robots):
+            infos = super()._infos(robots)
+            for info in infos.values():
+                info["expert"] = 7
+            return infos
+
+    env = TeamWrapper(RecordingPettingZooEnv(OutOfRange(seed=0)), expert_key="expert")
+    with pytest.raises(ValueError, match=r"7 is not an action in 0\.\.4"):
+        env.reset(seed=0)
+
+
 # -- training through RLlib --------------------------------------------------------------------
 
 
@@ -258,6 +312,11 @@ def ray_session():
     rllib_abmapper.register()
     register_team_env(
         "join_leave_grid_team", lambda cfg: ParallelPettingZooEnv(JoinLeaveGridEnv(**cfg))
+    )
+    register_team_env(
+        "join_leave_grid_labelled",
+        lambda cfg: ParallelPettingZooEnv(LabelledJoinLeaveGridEnv(**cfg)),
+        expert_key="expert",
     )
     yield
     ray.shutdown()
@@ -325,3 +384,51 @@ def test_abmapper_trains_on_wrapped_pettingzoo_env_with_masked_padding(ray_sessi
         assert math.isclose(loss_of(changed), loss_of(batch), rel_tol=1e-5, abs_tol=1e-6)
     finally:
         algo.stop()
+
+
+@pytest.mark.slow
+def test_imitation_trains_on_a_wrapped_env_with_its_own_expert(ray_session):
+    config = (
+        ABMapperConfig()
+        .environment("join_leave_grid_labelled", env_config={"seed": 0})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=2)
+        .training(
+            train_batch_size_per_learner=256,
+            minibatch_size=64,
+            num_epochs=8,
+            actor_lr=3e-3,
+            imitation_coeff=5.0,
+        )
+        .rl_module(model_config={"z_neighbours": 2})
+        .debugging(seed=0)
+    )
+    algo = config.build_algo()
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module["team"].unwrapped()
+        episodes = algo.env_runner.sample(num_timesteps=256, random_actions=False)
+        batch = learner._learner_connector(
+            rl_module=learner.module, batch={}, episodes=episodes, shared_data={}
+        )["team"]
+        mask = batch[PA_MASK]
+        labels = batch[PA_EXPERT_ACTIONS]
+        alive = batch[Columns.OBS]["alive"] > 0.5
+        assert labels.shape == mask.shape and not labels[~alive].any()  # zeros off the acting rows
+
+        def imitation_loss():
+            with torch.no_grad():
+                n, a = module.num_agents, module.num_actions
+                logits = module.forward_train(batch)[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
+            logp = torch.log_softmax(logits, -1).gather(-1, labels.long().unsqueeze(-1))[..., 0]
+            return float(-(logp * mask).sum() / mask.sum())
+
+        before = imitation_loss()
+        for _ in range(4):
+            stats = algo.train()["learners"]["team"]
+            assert math.isfinite(stats["imitation_loss"])
+        after = imitation_loss()
+    finally:
+        algo.stop()
+    # The policy moves toward the labels of the env's own expert, on states it never trained
+    # on: measured 1.61 -> 0.30 (seed 0), 1.62 -> 0.46 and 1.60 -> 0.46 (seeds 1, 2).
+    assert after < before - 0.5, (before, after)
