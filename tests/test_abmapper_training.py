@@ -57,8 +57,8 @@ def test_learns_tiny_scenario(ray_session):
 
 def test_imitation_of_lra_star_speeds_up_learning(ray_session):
     # Measured with seeds 1-3 on 2 cores: after 6 iterations success over the last 100 episodes
-    # is 0.38-0.39 with the imitation term, 0.15-0.21 without it (RL alone needs about 16
-    # iterations, test above); agreement with the expert rises from 0.14-0.31 to 0.53-0.56.
+    # is 0.40-0.50 with the imitation term, 0.15-0.21 without it (RL alone needs about 16
+    # iterations, test above); agreement with the expert rises from 0.13-0.29 to 0.51-0.57.
     env = {"scenario": "tiny", "rewards": {"scale": 0.1}, "expert_actions": True}
     cfg = (
         tiny_config().environment(env_config=env).training(imitation_coeff=[[0, 2.0], [2048, 0.5]])

@@ -218,8 +218,10 @@ class ABMapperTorchLearner(PPOTorchLearner):
         return total
 
     @override(PPOTorchLearner)
-    def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
-        super().after_gradient_based_update(timesteps=timesteps)
+    def before_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
+        super().before_gradient_based_update(timesteps=timesteps)
+        # Before, not after (where RLlib moves its entropy coefficient): the update at env step T
+        # uses the schedule's value at T, also in the first update after a resume.
         if self.config.imitation_coeff == 0.0:
             return
         for module_id in self.module.keys():  # noqa: SIM118 (MultiRLModule is not iterable)
