@@ -322,17 +322,31 @@ def ray_session():
     ray.shutdown()
 
 
-@pytest.mark.slow
-def test_abmapper_trains_on_wrapped_pettingzoo_env_with_masked_padding(ray_session):
-    config = (
+def wrapped_config(env_name, **training):
+    """ABMapper on a registered wrapped env: 2 vector envs, small batches, z = 2, seed 0."""
+    return (
         ABMapperConfig()
-        .environment("join_leave_grid_team", env_config={"seed": 0})
+        .environment(env_name, env_config={"seed": 0})
         .env_runners(num_env_runners=0, num_envs_per_env_runner=2)
-        .training(train_batch_size_per_learner=256, minibatch_size=128, num_epochs=1)
+        .training(train_batch_size_per_learner=256, **training)
         .rl_module(model_config={"z_neighbours": 2})
         .debugging(seed=0)
     )
-    algo = config.build_algo()
+
+
+def fresh_learner_batch(algo, num_timesteps):
+    """The learner connector's `team` batch of freshly sampled episodes."""
+    learner = algo.learner_group._learner
+    episodes = algo.env_runner.sample(num_timesteps=num_timesteps, random_actions=False)
+    batch = learner._learner_connector(
+        rl_module=learner.module, batch={}, episodes=episodes, shared_data={}
+    )["team"]
+    return batch, len(episodes)
+
+
+@pytest.mark.slow
+def test_abmapper_trains_on_wrapped_pettingzoo_env_with_masked_padding(ray_session):
+    algo = wrapped_config("join_leave_grid_team", minibatch_size=128, num_epochs=1).build_algo()
     try:
         for _ in range(2):
             result = algo.train()
@@ -345,17 +359,14 @@ def test_abmapper_trains_on_wrapped_pettingzoo_env_with_masked_padding(ray_sessi
 
         # The learner's own connector on fresh episodes: the loss mask never covers a row
         # that is not alive, and covers every alive row but each chunk's bootstrap row.
-        episodes = algo.env_runner.sample(num_timesteps=128, random_actions=False)
+        batch, num_episodes = fresh_learner_batch(algo, 128)
         learner = algo.learner_group._learner
-        batch = learner._learner_connector(
-            rl_module=learner.module, batch={}, episodes=episodes, shared_data={}
-        )["team"]
         alive = batch[Columns.OBS]["alive"] > 0.5
         mask = batch[PA_MASK]
         n = alive.shape[1]
         assert (~alive).any() and alive.any()
         assert not (mask & ~alive).any()
-        assert int((alive & ~mask).sum()) <= n * len(episodes)
+        assert int((alive & ~mask).sum()) <= n * num_episodes
 
         # Changing what padded rows hold (observations, actions) leaves the loss unchanged.
         module = learner.module["team"].unwrapped()
@@ -388,28 +399,17 @@ def test_abmapper_trains_on_wrapped_pettingzoo_env_with_masked_padding(ray_sessi
 
 @pytest.mark.slow
 def test_imitation_trains_on_a_wrapped_env_with_its_own_expert(ray_session):
-    config = (
-        ABMapperConfig()
-        .environment("join_leave_grid_labelled", env_config={"seed": 0})
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=2)
-        .training(
-            train_batch_size_per_learner=256,
-            minibatch_size=64,
-            num_epochs=8,
-            actor_lr=3e-3,
-            imitation_coeff=5.0,
-        )
-        .rl_module(model_config={"z_neighbours": 2})
-        .debugging(seed=0)
+    config = wrapped_config(
+        "join_leave_grid_labelled",
+        minibatch_size=64,
+        num_epochs=8,
+        actor_lr=3e-3,
+        imitation_coeff=5.0,
     )
     algo = config.build_algo()
     try:
-        learner = algo.learner_group._learner
-        module = learner.module["team"].unwrapped()
-        episodes = algo.env_runner.sample(num_timesteps=256, random_actions=False)
-        batch = learner._learner_connector(
-            rl_module=learner.module, batch={}, episodes=episodes, shared_data={}
-        )["team"]
+        module = algo.learner_group._learner.module["team"].unwrapped()
+        batch, _ = fresh_learner_batch(algo, 256)
         mask = batch[PA_MASK]
         labels = batch[PA_EXPERT_ACTIONS]
         alive = batch[Columns.OBS]["alive"] > 0.5

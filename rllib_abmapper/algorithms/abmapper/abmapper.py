@@ -119,7 +119,7 @@ class ABMapperConfig(PPOConfig):
         )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
-        if not _is_coeff_or_schedule(self.imitation_coeff):
+        if not _is_lr_or_schedule(self.imitation_coeff, allow_zero=True):
             errors.append(
                 "imitation_coeff: must be a number >= 0 or a schedule [[0, c0], [env_steps, c1], "
                 f"...] (RLlib's piecewise-linear format), got {self.imitation_coeff!r}"
@@ -142,7 +142,10 @@ class ABMapperConfig(PPOConfig):
 
 
 def _is_lr_or_schedule(value: Any, allow_zero: bool = False) -> bool:
-    """A positive number, or `[[0, lr], [t1, lr1], ...]` with ascending steps, all lrs > 0."""
+    """A positive number, or `[[0, lr], [t1, lr1], ...]` with ascending steps, all lrs > 0.
+
+    With `allow_zero`, 0 is allowed too (a coefficient switched off, or annealed to 0).
+    """
 
     def positive(x: Any) -> bool:
         number = isinstance(x, int | float) and not isinstance(x, bool)
@@ -161,11 +164,6 @@ def _is_lr_or_schedule(value: Any, allow_zero: bool = False) -> bool:
         and all(a < b for a, b in itertools.pairwise(steps))
         and all(positive(p[1]) for p in value)
     )
-
-
-def _is_coeff_or_schedule(value: Any) -> bool:
-    """As `_is_lr_or_schedule`, with 0 allowed (a coefficient switched off, or annealed to 0)."""
-    return _is_lr_or_schedule(value, allow_zero=True)
 
 
 class ABMapper(PPO):
