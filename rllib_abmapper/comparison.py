@@ -78,8 +78,8 @@ CSV_FIELDS = (
 
 
 def default_tuned_dir() -> Path:
-    """`tuned_examples/` of the source checkout this package runs from."""
-    return Path(__file__).resolve().parent.parent / "tuned_examples"
+    """The tuned YAMLs shipped with the package (`tuned_examples/` in a checkout links here)."""
+    return Path(__file__).resolve().parent / "tuned_examples"
 
 
 def _names(values: Sequence[str] | None, allowed: Sequence[str], flag: str) -> list[str]:
