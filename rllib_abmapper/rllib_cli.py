@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import json
 import re
 import shlex
 import sys
@@ -202,7 +203,7 @@ def parse_mapping(text: str, flag: str) -> dict[str, Any]:
         flag: the option, for messages.
 
     Returns:
-        The mapping (read with `yaml.safe_load`, which reads JSON too and never runs code).
+        The mapping, read as JSON, else with `yaml.safe_load` (neither runs code).
 
     Raises:
         ConfigError: one line: not JSON/YAML (with the line and column), or not a mapping.
@@ -214,12 +215,10 @@ def parse_mapping(text: str, flag: str) -> dict[str, Any]:
         except OSError as err:
             raise ConfigError(f"{flag} {text!r}: cannot read: {err.strerror}") from None
     try:
-        value = yaml.safe_load(source)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(err, "problem", None) or type(err).__name__
-        raise ConfigError(f"{flag}: not valid JSON or YAML{where}: {problem}") from None
+        # JSON first, as the old CLI read it: PyYAML would read `1e-05` as a string.
+        value = json.loads(source)
+    except ValueError:
+        value = _yaml_mapping(source, flag)
     if value is None:
         return {}
     if not isinstance(value, dict):
@@ -230,33 +229,69 @@ def parse_mapping(text: str, flag: str) -> dict[str, Any]:
     return value
 
 
+def _yaml_mapping(source: str, flag: str) -> Any:
+    try:
+        return yaml.safe_load(source)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or type(err).__name__
+        raise ConfigError(f"{flag}: not valid JSON or YAML{where}: {problem}") from None
+
+
 def _experiment_name(algo: str, env: str | None) -> str:
     name = f"{algo}-{env}" if env else algo
     return re.sub(r"[^a-z0-9_.-]+", "-", name.lower()).strip("-") or "default"
 
 
+def _fit_stock_algorithm(algo: str, env: str, config: dict[str, Any]) -> None:
+    """What an RLlib algorithm's default RLModule needs on this package's envs, set in `config`.
+
+    Raises:
+        ConfigError: the team env (its `Dict` observation has no default encoder), or the
+            per-agent env with `flatten_observations: false`.
+    """
+    if env == ENV_NAMES["team"]:
+        raise ConfigError(
+            f"--env {env}: {algo}'s default RLModule has no encoder for its Dict observation "
+            f"(grid, vector, positions, alive); use --env {ENV_NAMES['per_agent']} (one agent "
+            f"per robot, flat observations) or an algorithm of this package: "
+            + ", ".join(ALGORITHM_NAMES)
+        )
+    env_config = config.setdefault("env_config", {})
+    if isinstance(env_config, dict):
+        if env_config.get("flatten_observations", True) is not True:
+            raise ConfigError(
+                f"--config env_config.flatten_observations: {algo}'s default RLModule needs "
+                f"flat observations on {env}; allowed: true"
+            )
+        env_config["flatten_observations"] = True
+    if not {"policies", "multiagent"} & set(config):
+        config["policies"] = ["shared"]
+        config["policy_mapping_fn"] = {
+            "type": "rllib_abmapper.tuned_yaml.MapAllAgentsTo",
+            "module_id": "shared",
+        }
+
+
 def experiment_from_flags(args: argparse.Namespace) -> dict[str, Any]:
     """The tuned-YAML experiment (`{name: {run:, env:, stop:, ...}}`) of `train --algo`.
 
-    For this package's multi-agent envs and an algorithm of RLlib's, `--config` without
-    `policies` gets one module every agent maps to (`policies: [shared]`, `MapAllAgentsTo`),
-    the setting a tuned YAML needs there.
+    An algorithm of RLlib's on `abmapper_per_agent` gets what its default RLModule needs there:
+    `env_config.flatten_observations: true` and, unless `--config` sets `policies`, one module
+    every agent maps to (`policies: [shared]`, `MapAllAgentsTo`).
+
+    Raises:
+        ConfigError: `--config`/`--stop` is not a mapping, or the algorithm cannot run the env.
     """
     config = parse_mapping(args.config, "--config") if args.config else {}
     stop = parse_mapping(args.stop, "--stop") if args.stop else {}
     if args.framework is not None:
         config.setdefault("framework", args.framework)
     env = args.env
-    if (
-        (env or config.get("env")) in ENV_NAMES.values()
-        and args.algo not in ALGORITHM_NAMES
-        and not ({"policies", "multiagent"} & set(config))
-    ):
-        config["policies"] = ["shared"]
-        config["policy_mapping_fn"] = {
-            "type": "rllib_abmapper.tuned_yaml.MapAllAgentsTo",
-            "module_id": "shared",
-        }
+    target = env or config.get("env")
+    if target in ENV_NAMES.values() and args.algo not in ALGORITHM_NAMES:
+        _fit_stock_algorithm(args.algo, target, config)
     checkpoint = {
         key: value
         for key, value in (
@@ -354,7 +389,8 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         raise ConfigError("train: give a tuned YAML or an algorithm; forms: " + _TRAIN_FORMS)
     storage = _forwarded_value(forward, "--storage-path", _default_storage())
     path = write_experiment_yaml(experiment_from_flags(args), storage, shlex.join(["rllib", *argv]))
-    print(f"abmapper: wrote {path}; rerun it with: rllib train file {path}", file=sys.stderr)
+    rerun = shlex.join(["rllib", "train", "file", str(path), *forward])
+    print(f"abmapper: wrote {path}; rerun it with: {rerun}", file=sys.stderr)
     return cli.main(["train", str(path), *forward])
 
 
@@ -399,8 +435,6 @@ def training_env_config(checkpoint: str) -> tuple[dict[str, Any], Path] | None:
         ConfigError: the path does not exist, or holds RLModules but not this package's
             `team` module (a checkpoint of a stock algorithm).
     """
-    import json
-
     root = Path(checkpoint).expanduser()
     if not root.exists():
         raise ConfigError(f"checkpoint: {root} does not exist")
@@ -462,7 +496,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"abmapper: the checkpoint's training env_config, from {base[1]}", file=sys.stderr)
     env_config.update(config.get("env_config") or {})
     forward = list(getattr(args, "forward", []))
-    return cli.main(["evaluate", args.checkpoint, *_env_args(env_config), *forward])
+    # Absolute: RLlib 2.60 reads a relative checkpoint path as a URI without a scheme.
+    checkpoint = str(Path(args.checkpoint).expanduser().resolve())
+    return cli.main(["evaluate", checkpoint, *_env_args(env_config), *forward])
 
 
 # --------------------------------------------------------------------------- parser, main
