@@ -282,3 +282,20 @@ def test_algo_form_writes_a_tuned_yaml_that_trains(tmp_path):
     ev = rllib("evaluate", "res/ppo-abmapper_per_agent", cwd=tmp_path)
     assert ev.returncode == 2
     assert ev.stderr.count("\n") == 1 and "holds RLModule(s) shared" in ev.stderr
+
+
+def test_another_packages_rllib_script_is_named_on_every_run(tmp_path, capsys, monkeypatch):
+    # pip overwrites a console script of the same name silently; the survivor says whose it is.
+    info = tmp_path / "oldray_cli-2.40.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: oldray-cli\nVersion: 2.40.0\n")
+    (info / "entry_points.txt").write_text("[console_scripts]\nrllib = ray.rllib.scripts:cli\n")
+    code, _, err = run_main(rllib_cli.main, ["example", "list"], capsys)
+    assert code == 0 and "note" not in err
+    monkeypatch.syspath_prepend(str(tmp_path))
+    code, out, err = run_main(rllib_cli.main, ["example", "list"], capsys)
+    assert code == 0 and "abmapper/debug_tiny" in out
+    assert err == (
+        "abmapper: note: this `rllib` is rllib_abmapper's; oldray-cli (ray.rllib.scripts:cli) "
+        "also declares one (pip keeps the one installed last)\n"
+    )
