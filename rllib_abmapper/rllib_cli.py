@@ -41,29 +41,35 @@ TUNED_DIR = Path(__file__).resolve().parent / "tuned_examples"
 
 MODULE_ID = "team"
 
-#: Historical `rllib train` options that are not kept, and why (each is an error naming this).
-TRAIN_NOT_KEPT: dict[tuple[str, ...], tuple[int, str]] = {
-    ("--ray-num-gpus",): (1, "Ray finds the GPUs itself; ask for them in --config (num_gpus_per_learner)"),
-    ("--ray-num-nodes",): (1, "it emulated a cluster for debugging; start one with `ray start` and give --ray-address"),
-    ("--ray-object-store-memory",): (1, "set it with `ray start --object-store-memory` and give --ray-address"),
-    ("--ray-ui",): (0, "the dashboard stays off; start Ray with `ray start` and give --ray-address"),
-    ("--local-mode",): (0, "Ray's local mode is deprecated; debug with num_env_runners: 0 in --config"),
-    ("--upload-dir",): (1, "results stay under --storage-path; sync that folder yourself"),
-    ("--restore",): (1, "it seeded a new run from one checkpoint; --resume continues a run"),
-    ("--resources-per-trial",): (1, "RLlib derives a trial's resources from its config (num_env_runners, ...)"),
-    ("--scheduler", "--scheduler-config"): (1, "put tune_config: {scheduler: {type: ...}} in a tuned YAML"),
-    ("--queue-trials",): (0, "Tune queues trials that do not fit by itself"),
-    ("-v", "--log-info", "-vv", "--log-debug"): (0, "set log_level in --config"),
-    ("--trace", "--eager", "--torch"): (0, "TensorFlow switches; the new API stack runs torch only"),
-}  # fmt: skip
+#: `(option strings, nargs, why)` of historical options that are not kept.
+_NotKeptTable = tuple[tuple[tuple[str, ...], int, str], ...]
 
-#: Historical `rllib evaluate` options that are not kept, and why.
-EVALUATE_NOT_KEPT: dict[tuple[str, ...], tuple[int, str]] = {
-    ("--steps",): (1, "episodes run to their end; give --episodes"),
-    ("--render", "--video-dir"): (0, "write a GIF of the first episode with --gif FILE"),
-    ("--save-info", "--use-shelve", "--track-progress"): (0, "rollouts went to pickle/shelve files, which run code when read; --out writes JSON"),
-    ("--local-mode",): (0, "Ray's local mode is deprecated; evaluation runs without Ray"),
-}  # fmt: skip
+_RAY_START = "start Ray with `ray start` (its options) and give --ray-address"
+
+#: Historical `rllib train` options that are not kept.
+TRAIN_NOT_KEPT: _NotKeptTable = (
+    (("--ray-num-gpus",), 1, "Ray finds the GPUs; ask in --config (num_gpus_per_learner)"),
+    (("--ray-num-nodes",), 1, f"it emulated a cluster for debugging; {_RAY_START}"),
+    (("--ray-object-store-memory",), 1, _RAY_START),
+    (("--ray-ui",), 0, f"the dashboard stays off; {_RAY_START}"),
+    (("--local-mode",), 0, "Ray deprecated it; debug with num_env_runners: 0 in --config"),
+    (("--upload-dir",), 1, "results stay under --storage-path; sync that folder yourself"),
+    (("--restore",), 1, "it seeded a new run from one checkpoint; --resume continues a run"),
+    (("--resources-per-trial",), 1, "RLlib derives them from the config (num_env_runners, ...)"),
+    (("--scheduler", "--scheduler-config"), 1, "a tuned YAML's tune_config: {scheduler: ...}"),
+    (("--queue-trials",), 0, "Tune queues trials that do not fit by itself"),
+    (("-v", "--log-info", "-vv", "--log-debug"), 0, "set log_level in --config"),
+    (("--trace", "--eager", "--torch"), 0, "TensorFlow-era switches; the new API stack is torch"),
+)
+
+#: Historical `rllib evaluate` options that are not kept.
+EVALUATE_NOT_KEPT: _NotKeptTable = (
+    (("--steps",), 1, "episodes run to their end; give --episodes"),
+    (("--render", "--video-dir"), 0, "write a GIF of the first episode with --gif FILE"),
+    (("--save-info", "--use-shelve"), 0, "pickle/shelve files run code when read; --out is JSON"),
+    (("--track-progress",), 0, "the summary prints at the end; --out writes JSON"),
+    (("--local-mode",), 0, "Ray deprecated it; evaluation runs without Ray"),
+)
 
 _FRAMEWORKS_GONE = ("tf", "tf2", "tfe")
 
@@ -121,14 +127,14 @@ def _add_forwarded(p: argparse.ArgumentParser, source: str, skip: Sequence[str] 
         )
 
 
-def _add_not_kept(p: argparse.ArgumentParser, table: dict[tuple[str, ...], tuple[int, str]]):
-    for opts, (nargs, why) in table.items():
+def _add_not_kept(p: argparse.ArgumentParser, table: _NotKeptTable) -> None:
+    for opts, nargs, why in table:
         for opt in opts:
             p.add_argument(opt, action=_NotKept, nargs=nargs, why=why)
 
 
-def _not_kept_text(table: dict[tuple[str, ...], tuple[int, str]]) -> str:
-    lines = [f"  {', '.join(opts)}: {why}" for opts, (_, why) in table.items()]
+def _not_kept_text(table: _NotKeptTable) -> str:
+    lines = [f"  {', '.join(opts)}: {why}" for opts, _, why in table]
     return "not kept from the old RLlib CLI (each is an error saying so):\n" + "\n".join(lines)
 
 
@@ -168,10 +174,11 @@ def _describe(path: Path) -> str:
         comment.append(line.lstrip("#").strip())
     # The opening comment's first sentence: what the example reaches.
     expect = re.split(r"(?<=[.;])\s", " ".join(comment).removeprefix("Expect: "))[0]
-    data = yaml.safe_load(text) or {}
-    spec = next(iter(data.values()), {}) if isinstance(data, dict) else {}
-    config = spec.get("config") or {}
-    scenario = (config.get("env_config") or {}).get("scenario", "?")
+    data = yaml.safe_load(text)
+    spec = next(iter(data.values()), None) if isinstance(data, dict) and data else None
+    spec = spec if isinstance(spec, dict) else {}
+    env_config = (spec.get("config") or {}).get("env_config") or {}
+    scenario = env_config.get("scenario", "?") if isinstance(env_config, dict) else "?"
     return f"{spec.get('run', '?')} on {spec.get('env', '?')}/{scenario}: {expect}"
 
 
@@ -323,23 +330,37 @@ def _forwarded_value(forward: Sequence[str], option: str, default: str) -> str:
 def write_experiment_yaml(data: dict[str, Any], storage_path: str, command: str) -> Path:
     """Checks `data` with the tuned-YAML loader, then writes it to `STORAGE_PATH/NAME.yaml`.
 
+    A file already there is kept when it holds the same experiment (a `--resume`), and is not
+    replaced by another one once a run of it exists (`STORAGE_PATH/NAME/`).
+
     Returns:
         The file written.
 
     Raises:
-        ConfigError: what `abmapper train` would say of the same file; nothing is written.
+        ConfigError: what `abmapper train` would say of the same file, or the file of a run
+            that exists holds another experiment; nothing is written.
     """
     from rllib_abmapper import tuned_yaml
 
     (name,) = data
+    if not name or "/" in name or name.startswith("."):
+        raise ConfigError(f"--experiment-name: {name!r} must name a folder, without '/'")
     path = Path(storage_path).expanduser().resolve() / f"{name}.yaml"
     tuned_yaml.parse_experiments(data, source=str(path))  # before anything is written
+    body = yaml.safe_dump(data, default_flow_style=None, sort_keys=False, width=100)
+    old = yaml.safe_load(path.read_text(encoding="utf-8")) if path.exists() else None
+    if old == yaml.safe_load(body):
+        return path
+    if old is not None and (path.parent / name).exists():
+        raise ConfigError(
+            f"{path} holds another experiment {name!r}; give a new --experiment-name, or rerun "
+            f"that one with: rllib train file {shlex.quote(str(path))}"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     header = (
         f"# Expect: not measured; written by `{command}`.\n"
         f"# Rerun: rllib train file {shlex.quote(str(path))} (or abmapper train the same file).\n"
     )
-    body = yaml.safe_dump(data, default_flow_style=None, sort_keys=False, width=100)
     path.write_text(header + body, encoding="utf-8")
     return path
 

@@ -299,3 +299,19 @@ def test_another_packages_rllib_script_is_named_on_every_run(tmp_path, capsys, m
         "abmapper: note: this `rllib` is rllib_abmapper's; oldray-cli (ray.rllib.scripts:cli) "
         "also declares one (pip keeps the one installed last)\n"
     )
+
+
+def test_the_yaml_of_a_run_is_never_replaced_by_another_experiment(tmp_path):
+    def write(lr):
+        config = {"lr": lr}
+        data = {"ppo-cartpole-v1": {"run": "PPO", "env": "CartPole-v1", "config": config}}
+        return rllib_cli.write_experiment_yaml(data, str(tmp_path), "rllib train ...")
+
+    path = write(0.001)
+    assert write(0.01) == path and "lr: 0.01" in path.read_text()  # no run used the first yet
+    (tmp_path / "ppo-cartpole-v1").mkdir()  # a run of it exists now
+    first = path.read_text()
+    assert write(0.01) == path and path.read_text() == first  # the same run: --resume
+    with pytest.raises(ConfigError, match="holds another experiment 'ppo-cartpole-v1'"):
+        write(0.001)
+    assert path.read_text() == first
