@@ -315,3 +315,19 @@ def test_the_yaml_of_a_run_is_never_replaced_by_another_experiment(tmp_path):
     with pytest.raises(ConfigError, match="holds another experiment 'ppo-cartpole-v1'"):
         write(0.001)
     assert path.read_text() == first
+
+
+@given(
+    st.dictionaries(
+        st.text("abcdefghij_", min_size=1, max_size=8).filter(lambda k: k != "scenario"),
+        json_values,
+        max_size=4,
+    )
+)
+def test_a_training_env_config_reaches_abmapper_evaluate_unchanged(env_config):
+    # `abmapper evaluate --set KEY=VALUE` reads VALUE as YAML (README: Evaluate and render).
+    args = rllib_cli._env_args({"scenario": "tiny", **env_config})
+    assert args[:2] == ["--scenario", "tiny"]
+    pairs = [item.partition("=") for item in args[3::2]]
+    assert args[2::2] == ["--set"] * len(env_config)
+    assert {k: yaml.safe_load(v) for k, _, v in pairs} == env_config
