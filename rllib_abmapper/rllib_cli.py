@@ -501,22 +501,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"algorithms ({', '.join(ALGORITHM_NAMES)}); restore others in Python with "
             "Algorithm.from_checkpoint(path) and call algo.evaluate()"
         )
-    if args.env is not None and args.env != ENV_NAMES["team"]:
-        raise ConfigError(
-            f"--env: {args.env!r}: evaluation steps the world with the team policy; allowed: "
-            f"{ENV_NAMES['team']} (pick the scenario with --config or --scenario)"
-        )
     config = parse_mapping(args.config, "--config") if args.config else {}
     extra = sorted(set(config) - {"env_config", "env"})
     if extra:
         raise ConfigError(
             f"--config: evaluation reads only env_config (and env); got {', '.join(extra)}"
         )
+    for flag, env in (("--env", args.env), ("--config env", config.get("env"))):
+        if env is not None and env != ENV_NAMES["team"]:
+            raise ConfigError(
+                f"{flag}: {env!r}: evaluation steps the world with the team policy; allowed: "
+                f"{ENV_NAMES['team']} (pick the scenario with --config or --scenario)"
+            )
+    overrides = config.get("env_config") or {}
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"--config env_config: expected a mapping, got {overrides!r}")
     base = training_env_config(args.checkpoint)
     env_config: dict[str, Any] = dict(base[0]) if base else {}
     if base:
-        print(f"abmapper: the checkpoint's training env_config, from {base[1]}", file=sys.stderr)
-    env_config.update(config.get("env_config") or {})
+        print(
+            f"abmapper: the env_config the checkpoint was trained on ({base[1]}); --config, "
+            "--scenario and --set override it",
+            file=sys.stderr,
+        )
+    env_config.update(overrides)
     forward = list(getattr(args, "forward", []))
     # Absolute: RLlib 2.60 reads a relative checkpoint path as a URI without a scheme.
     checkpoint = str(Path(args.checkpoint).expanduser().resolve())

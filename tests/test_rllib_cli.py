@@ -118,6 +118,8 @@ def test_unknown_algo_is_the_error_of_abmapper_train_on_the_same_yaml(tmp_path, 
         (["evaluate", "ckpt", "--steps", "10"], "--steps: an option of"),
         (["evaluate", "ckpt", "--algo", "PPO"], "Algorithm.from_checkpoint"),
         (["evaluate", "missing"], "missing does not exist"),
+        (["evaluate", "ckpt", "--config", '{"env": "CartPole-v1"}'], "allowed: abmapper_team"),
+        (["evaluate", "ckpt", "--config", '{"env_config": [1]}'], "expected a mapping"),
         (["example", "get", "abmapper/crowded1"], "did you mean 'abmapper/crowded_1'"),
         (["example", "run", "nope"], "unknown id 'nope'"),
     ],
@@ -235,7 +237,7 @@ def test_file_forms_continue_one_run_then_evaluate_and_restore(tmp_path):
         "evaluate", "res/abmapper-debug-tiny", "--episodes", 3, "--out", "ev.json", cwd=tmp_path
     )
     assert ev.returncode == 0, ev.stderr[-3000:]
-    assert "on tiny" in ev.stdout and "params.json" in ev.stderr  # the training env_config
+    assert "on tiny" in ev.stdout and "trained on" in ev.stderr and "params.json" in ev.stderr
     assert len(json.loads((tmp_path / "ev.json").read_text())["episodes"]) == 3
 
     # RLlib's own restore of the checkpoint `abmapper train` wrote: evaluate, then one step.
