@@ -1,9 +1,9 @@
 """A trained team RLModule as a `Policy` of the evaluation loop (no Ray needed).
 
 `abmapper evaluate CHECKPOINT` loads only the RLModule of a checkpoint written by `abmapper train`
-(or `algo.save()`), and steps the core world with it, so learned and classical policies run the
-same episodes. Loading an RLlib checkpoint unpickles its class spec: load checkpoints you or your
-colleagues wrote, as with any RLlib checkpoint.
+(or `algo.save()`; opened by `checkpoints.load_module`), and steps the core world with it, so
+learned and classical policies run the same episodes. RLlib checkpoints are pickles: loading one
+runs the code it names, so load only checkpoints you or your colleagues wrote.
 """
 
 from __future__ import annotations
@@ -13,35 +13,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import settle_by_priority
 from rllib_abmapper.multi_agent_envs import team_observation
 
-MODULE_ID = "team"
-
-
-def find_module_dir(path: str | Path, module_id: str = MODULE_ID) -> Path:
-    """The RLModule folder inside a checkpoint, a Tune trial folder or an experiment folder.
-
-    With several checkpoints under `path`, the most recent one (by name, then time) is used.
-    """
-    root = Path(path).expanduser()
-    if not root.exists():
-        raise ConfigError(f"checkpoint: {root} does not exist")
-    direct = root / "learner_group" / "learner" / "rl_module" / module_id
-    if direct.is_dir():
-        return direct
-    found = sorted(
-        root.glob(f"**/learner_group/learner/rl_module/{module_id}"),
-        key=lambda p: (p.stat().st_mtime, str(p)),
-    )
-    if not found:
-        raise ConfigError(
-            f"checkpoint: no RLModule {module_id!r} under {root} (expected "
-            f"learner_group/learner/rl_module/{module_id} inside a checkpoint folder)"
-        )
-    return found[-1]
+__all__ = ["MODULE_ID", "CheckpointPolicy", "find_module_dir"]
 
 
 class CheckpointPolicy:
@@ -64,12 +42,8 @@ class CheckpointPolicy:
         seed: int = 0,
         yield_to_priority: bool = False,
     ):
-        from ray.rllib.core.rl_module.rl_module import RLModule
-
         torch.set_num_threads(1)
-        self.module_dir = find_module_dir(path)
-        self.module = RLModule.from_checkpoint(str(self.module_dir))
-        self.module.eval()
+        self.module, self.module_dir = load_module(path)
         self.greedy = greedy
         self.generator = torch.Generator().manual_seed(seed)
         self.yield_to_priority = yield_to_priority

@@ -20,10 +20,11 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
+from rllib_abmapper.cli_checks import check_output_file, check_output_files, int_range
 from rllib_abmapper.env.config import SCENARIOS, ConfigError, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
@@ -31,6 +32,13 @@ from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run
 from rllib_abmapper.lra_star_policy import LRAStarPolicy
 
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
+#: Largest `--cell-px`: a crowded map at 32 px a cell is already a 1280 x 1280 frame.
+MAX_CELL_PX = 32
+#: Said by `--help` of every command that opens a checkpoint.
+PICKLE_NOTE = (
+    "RLlib checkpoints are pickles: opening one runs the code it names. Evaluate, render and "
+    "export only checkpoints you trust."
+)
 
 
 def _make_policy(args: argparse.Namespace) -> Any:
@@ -72,15 +80,17 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
         "--set", action="append", metavar="KEY=VALUE", help="override an env_config field"
     )
     p.add_argument("--policy", default="lra_star", choices=POLICIES)
-    p.add_argument("--seed", type=int, default=0, help="episode k uses seed SEED + k")
+    p.add_argument(
+        "--seed", type=int_range(0), default=0, help="episode k uses seed SEED + k (>= 0)"
+    )
 
 
 def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "checkpoint",
         nargs="?",
-        help="a checkpoint (or trial/experiment folder) of `abmapper train`; "
-        "without it, --policy picks a classical policy",
+        help="a checkpoint (or trial/experiment folder: its newest complete checkpoint) of "
+        "`abmapper train`; without it, --policy picks a classical policy",
     )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--greedy", action="store_true", help="each agent's most likely action")
@@ -97,6 +107,7 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Runs the evaluation and prints (or writes) its summary."""
+    check_output_files(("--json", args.json, ()), ("--gif", args.gif, ()))
     env_config = _env_config(args)
     policy = _make_policy(args)
     report = evaluate(env_config, policy, args.episodes, args.seed)
@@ -141,6 +152,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             )
         )
         return 0
+    check_output_file(args.out, "--out")
     _render(env_config, _make_policy(args), args.seed, args.out, args.cell_px)
     return 0
 
@@ -301,19 +313,20 @@ def _add_compare_parser(sub: Any) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Exports the actor of a checkpoint to ONNX or TorchScript and checks it against the module."""
-    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
-    from rllib_abmapper.export import check_export, export_actor
+    from rllib_abmapper.checkpoints import load_module
+    from rllib_abmapper.export import FORMATS, check_export, export_actor
 
-    policy = CheckpointPolicy(args.checkpoint, greedy=True)
-    info = export_actor(policy.module, args.out)
+    check_output_file(args.out, "OUT", FORMATS)
+    module, module_dir = load_module(args.checkpoint)
+    info = export_actor(module, args.out)
     print(
-        f"wrote {args.out} ({info['format']}) from {policy.module_dir}: inputs grid "
+        f"wrote {args.out} ({info['format']}) from {module_dir}: inputs grid "
         f"(B, {', '.join(map(str, info['grid_shape']))}), vector (B, {info['num_agents']}, "
         f"{info['vector_dim']}), positions (B, {info['num_agents']}, 2), alive "
         f"(B, {info['num_agents']}); outputs logits (B, {info['num_agents']}, "
         f"{info['num_actions']}), actions (B, {info['num_agents']})"
     )
-    mismatches, diff = check_export(policy.module, args.out)
+    mismatches, diff = check_export(module, args.out)
     print(
         f"checked against the RLlib module on 16 team observations: {mismatches} greedy actions "
         f"differ, largest logit difference {diff:.2e}"
@@ -321,25 +334,39 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 1 if mismatches else 0
 
 
+CELL_PX_HELP = f"pixels per grid cell, 1 to {MAX_CELL_PX} (8)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line, `abmapper: argument --flag: ...` (exit code 2).
+
+    Subcommand parsers are of the same class (`add_subparsers` copies it), so every command's
+    usage errors take the path of every other bad input.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        raise ConfigError(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `abmapper`."""
-    parser = argparse.ArgumentParser(prog="abmapper", description=__doc__.split("\n")[0])
+    parser = _Parser(prog="abmapper", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    ev = sub.add_parser("evaluate", help="evaluate a policy over many episodes")
+    ev = sub.add_parser("evaluate", help="evaluate a policy over many episodes", epilog=PICKLE_NOTE)
     _add_checkpoint_args(ev)
     _add_env_args(ev)
-    ev.add_argument("--episodes", type=int, default=100)
+    ev.add_argument("--episodes", type=int_range(1), default=100, help="episodes (>= 1)")
     ev.add_argument("--json", help="write the summary and per-episode metrics here")
     ev.add_argument("--gif", help="also write a GIF of the first episode here")
-    ev.add_argument("--cell-px", type=int, default=8)
+    ev.add_argument("--cell-px", type=int_range(1, MAX_CELL_PX), default=8, help=CELL_PX_HELP)
     ev.set_defaults(func=cmd_evaluate)
 
-    rd = sub.add_parser("render", help="write a GIF of one episode")
+    rd = sub.add_parser("render", help="write a GIF of one episode", epilog=PICKLE_NOTE)
     _add_checkpoint_args(rd)
     _add_env_args(rd)
-    rd.add_argument("--out", default="episode.gif")
-    rd.add_argument("--cell-px", type=int, default=8)
+    rd.add_argument("--out", default="episode.gif", help="the GIF to write (episode.gif)")
+    rd.add_argument("--cell-px", type=int_range(1, MAX_CELL_PX), default=8, help=CELL_PX_HELP)
     rd.add_argument("--ascii", action="store_true", help="print the first frame as text instead")
     rd.set_defaults(func=cmd_render)
 
@@ -388,9 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser(
         "export",
         help="export a trained actor to ONNX (.onnx) or TorchScript (.pt) for inference",
+        epilog=PICKLE_NOTE,
     )
     ex.add_argument(
-        "checkpoint", help="a checkpoint (or trial/experiment folder) of `abmapper train`"
+        "checkpoint",
+        help="a checkpoint (or trial/experiment folder: its newest complete checkpoint) of "
+        "`abmapper train`",
     )
     ex.add_argument("out", help="output file: .onnx (onnxruntime) or .pt (torch.jit.load)")
     ex.set_defaults(func=cmd_export)
@@ -399,8 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `abmapper` console script."""
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args))
     except ConfigError as err:
         print(f"abmapper: {err}", file=sys.stderr)

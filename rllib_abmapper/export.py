@@ -1,7 +1,7 @@
 """Export a trained ABMapper actor for inference without Ray: ONNX (`.onnx`) or TorchScript (`.pt`).
 
 `abmapper export CHECKPOINT out.onnx` loads the RLModule of a checkpoint (as `abmapper
-evaluate` does, `checkpoint_policy`), traces its actor only (`actor_logits`: encoder, BicNet,
+evaluate` does, `checkpoints.load_module`), traces its actor only (`actor_logits`: encoder, BicNet,
 logits) and writes it with inputs and outputs
 
 * inputs: `grid (B, N, C, V, V)`, `vector (B, N, D)`, `positions (B, N, 2)`, `alive (B, N)`, all
@@ -152,11 +152,11 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]
     Returns:
         The shapes written, the format and the module folder read.
     """
-    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+    from rllib_abmapper.checkpoints import load_module
 
-    policy = CheckpointPolicy(checkpoint, greedy=True)
-    info = export_actor(policy.module, out)
-    return {**info, "module_dir": str(policy.module_dir)}
+    module, module_dir = load_module(checkpoint)
+    info = export_actor(module, out)
+    return {**info, "module_dir": str(module_dir)}
 
 
 class ExportedActor:
