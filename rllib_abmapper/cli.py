@@ -34,6 +34,8 @@ from rllib_abmapper.lra_star_policy import LRAStarPolicy
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
 #: Largest `--cell-px`: a crowded map at 32 px a cell is already a 1280 x 1280 frame.
 MAX_CELL_PX = 32
+#: Largest `--seed`: it also seeds the policy's torch generator, which takes 64 bits at most.
+MAX_SEED = 2**32 - 1
 #: Said by `--help` of every command that opens a checkpoint.
 PICKLE_NOTE = (
     "RLlib checkpoints are pickles: opening one runs the code it names. Evaluate, render and "
@@ -81,7 +83,10 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--policy", default="lra_star", choices=POLICIES)
     p.add_argument(
-        "--seed", type=int_range(0), default=0, help="episode k uses seed SEED + k (>= 0)"
+        "--seed",
+        type=int_range(0, MAX_SEED),
+        default=0,
+        help=f"episode k uses seed SEED + k (0 to {MAX_SEED})",
     )
 
 

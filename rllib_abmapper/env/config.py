@@ -172,7 +172,8 @@ def _format_errors(err: ValidationError, prefix: str, raw: Mapping[str, Any]) ->
         else:
             got = e.get("input")
             lines.append(f"{prefix}.{loc}: {e['msg']} (got {got!r})")
-    return "invalid environment config:\n  " + "\n  ".join(lines)
+    # One line, as every other refusal of the CLI: `abmapper: invalid environment config: ...`.
+    return "invalid environment config: " + "; ".join(lines)
 
 
 def make_env_config(raw: Mapping[str, Any] | EnvConfig | None = None) -> EnvConfig:
