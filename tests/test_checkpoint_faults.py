@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import ray
 import torch
+from cli_helpers import assert_one_line, run
 
 import rllib_abmapper
-from rllib_abmapper import cli
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 
 MODULE = Path("learner_group", "learner", "rl_module", "team")
@@ -68,19 +68,6 @@ def copy_of(checkpoints, tmp_path, name="abmapper", to="ckpt"):
     out = tmp_path / to
     shutil.copytree(checkpoints[name], out)
     return out
-
-
-def run(argv, capsys):
-    code = cli.main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line(err, *parts):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("abmapper: "), err
-    for part in parts:
-        assert part in lines[0], (part, lines[0])
 
 
 # -- relative paths -------------------------------------------------------------------------------

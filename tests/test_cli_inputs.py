@@ -9,25 +9,13 @@ import string
 import tempfile
 
 import pytest
+from cli_helpers import assert_one_line, run
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from rllib_abmapper import cli
 from rllib_abmapper.cli_checks import check_output_dir, check_output_file
 from rllib_abmapper.env.config import ConfigError
-
-
-def run(argv, capsys):
-    code = cli.main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line(err, *parts):
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("abmapper: "), err
-    for part in parts:
-        assert part in lines[0], (part, lines[0])
 
 
 def unwritable_folder():
