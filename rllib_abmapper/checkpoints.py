@@ -73,6 +73,8 @@ def pickle_problem(path: Path) -> str | None:
             for op, _, _ in pickletools.genops(f):
                 last = op.name
             end = f.tell()
+    except OSError as err:
+        return f"cannot be read ({err.strerror or err})"
     except (ValueError, EOFError, pickle.UnpicklingError, UnicodeDecodeError) as err:
         return f"is truncated or damaged ({size} bytes; {err})"
     if last != "STOP":
@@ -99,10 +101,16 @@ def module_problem(module_dir: Path) -> str | None:
 
 
 def module_dirs(root: Path, module_id: str = MODULE_ID) -> list[Path]:
-    """Module folders `module_id` in or under `root`, newest first (by time written, then name)."""
-    direct = root / MODULES_SUBDIR / module_id
-    if direct.is_dir():
-        return [direct]
+    """Module folders `module_id` in or under `root`, newest first (by time written, then name).
+
+    `root` may also be a folder inside a checkpoint, down to the module folder itself (`export`
+    prints the module folder it read).
+    """
+    parts = MODULES_SUBDIR.parts
+    inside = [root.joinpath(*parts[i:], module_id) for i in range(len(parts) + 1)]
+    for direct in [*inside, root]:
+        if direct.name == module_id and direct.parent.name == parts[-1] and direct.is_dir():
+            return [direct]
     found = root.glob(f"**/{MODULES_SUBDIR.as_posix()}/{module_id}")
     return sorted(found, key=lambda p: (p.stat().st_mtime, str(p)), reverse=True)
 
@@ -148,9 +156,14 @@ def find_module_dir(path: str | Path, module_id: str = MODULE_ID) -> Path:
             f"checkpoint: {root} is a file; give a checkpoint folder (or a trial or experiment "
             "folder) of `abmapper train`"
         )
-    found = module_dirs(root, module_id)
-    if not found:
-        raise ConfigError(_no_module_message(root, module_id))
+    try:
+        found = module_dirs(root, module_id)
+        if not found:
+            raise ConfigError(_no_module_message(root, module_id))
+    except OSError as err:  # an unreadable folder on the way
+        raise ConfigError(
+            f"checkpoint: {err.filename or root} cannot be read ({err.strerror})"
+        ) from err
     problems = []
     for module_dir in found:
         problem = module_problem(module_dir)
@@ -230,5 +243,27 @@ def load_module(path: str | Path, module_id: str = MODULE_ID) -> tuple[Any, Path
             f"{type(module).__name__}, not an ABMapper or Mapper module (a checkpoint of another "
             "algorithm?); train with `abmapper train` on a tuned YAML of this package"
         )
+    _check_weights(module, module_dir)
     module.eval()
     return module, module_dir
+
+
+def _check_weights(module: Any, module_dir: Path) -> None:
+    """Raises unless the state file names every weight of `module`.
+
+    RLlib restores a learner's module with `strict=False`, so a state file of another module
+    (files of two checkpoints mixed) would leave the weights as initialised, silently. The names
+    are read from the pickle's opcodes, not by unpickling it again.
+    """
+    state = module_dir / f"{STATE_FILE}.pkl"
+    if not state.is_file():
+        return  # a msgpack state: RLlib's own loading is all we have
+    with state.open("rb") as f:
+        names = {arg for op, arg, _ in pickletools.genops(f) if isinstance(arg, str)}
+    missing = [k for k in module.state_dict() if k not in names]
+    if missing:
+        raise ConfigError(
+            f"checkpoint: {state} lacks {len(missing)} of the {len(module.state_dict())} weights "
+            f"of its {type(module).__name__} (e.g. {missing[0]!r}): files of two checkpoints "
+            "mixed?"
+        )

@@ -120,7 +120,7 @@ def truncate(file, keep=0.5):
     file.write_bytes(data[: int(len(data) * keep)])
 
 
-def damage(kind, ckpt):
+def damage(kind, ckpt, checkpoints=None):
     """Damages the checkpoint copy `ckpt`; returns (path to pass, parts of the expected line)."""
     module = ckpt / MODULE
     state, ctor = module / "module_state.pkl", module / "class_and_ctor_args.pkl"
@@ -149,6 +149,13 @@ def damage(kind, ckpt):
     if kind == "not a pickle":
         state.write_bytes(b"<html>404 Not Found</html>\n")
         return ckpt, ["module_state.pkl", "damaged"]
+    if kind == "state file is a folder":
+        state.unlink()
+        state.mkdir()
+        return ckpt, ["module_state.pkl", "is not a file"]
+    if kind == "state of another checkpoint":  # PPO's weights beside ABMapper's class
+        shutil.copy(checkpoints["ppo"] / MODULE / "module_state.pkl", state)
+        return ckpt, ["module_state.pkl", "lacks 38 of the 38 weights", "two checkpoints"]
     if kind == "a file instead of a folder":
         return state, ["module_state.pkl", "is a file"]
     if kind == "missing path":
@@ -174,6 +181,8 @@ FAULTS = [
     "missing class file",
     "bytes after the end",
     "not a pickle",
+    "state file is a folder",
+    "state of another checkpoint",
     "a file instead of a folder",
     "missing path",
     "empty folder",
@@ -184,7 +193,7 @@ FAULTS = [
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", FAULTS)
 def test_damaged_checkpoint_gives_one_line_naming_the_file(checkpoints, tmp_path, capsys, kind):
-    path, parts = damage(kind, copy_of(checkpoints, tmp_path))
+    path, parts = damage(kind, copy_of(checkpoints, tmp_path), checkpoints)
     for command in (["evaluate", str(path), *TINY], ["export", str(path), str(tmp_path / "p.pt")]):
         code, out, err = run(command, capsys)
         assert code == 2 and out == "", (command, out)
@@ -269,3 +278,17 @@ def test_trial_folder_with_only_damaged_checkpoints_names_the_newest(checkpoints
     code, _, err = run(["evaluate", str(trial), *TINY], capsys)
     assert code == 2
     assert_one_line(err, "none of the 2 checkpoints", "checkpoint_000001", "is missing")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "inside",
+    ["learner_group", "learner_group/learner", "learner_group/learner/rl_module", str(MODULE)],
+)
+def test_a_folder_inside_a_checkpoint_is_read_as_its_checkpoint(
+    checkpoints, tmp_path, capsys, inside
+):
+    # `export` prints the module folder it read; that path works as CHECKPOINT too.
+    ckpt = copy_of(checkpoints, tmp_path)
+    code, out, err = run(["export", str(ckpt / inside), str(tmp_path / "p.pt")], capsys)
+    assert code == 0 and f"from {ckpt / MODULE}" in out, err
