@@ -44,19 +44,52 @@ PICKLE_NOTE = (
 
 
 def _make_policy(args: argparse.Namespace) -> Any:
-    """The policy named by `--policy`, or the trained module of a `CHECKPOINT` argument."""
+    """The policy named by `--policy`, or the trained module of a `CHECKPOINT` argument.
+
+    Raises:
+        ConfigError: `--policy` given with a checkpoint, or a checkpoint's flags without one
+            (either would be ignored).
+    """
+    _check_policy_args(args)
     name, seed = args.policy, args.seed
     if getattr(args, "checkpoint", None):
         from rllib_abmapper.checkpoint_policy import CheckpointPolicy
 
         return CheckpointPolicy(
-            args.checkpoint, greedy=args.greedy, seed=seed, yield_to_priority=args.yield_conflicts
+            args.checkpoint,
+            greedy=bool(args.greedy),
+            seed=seed,
+            yield_to_priority=args.yield_conflicts,
         )
     if name == "lra_star":
         return LRAStarPolicy(seed=seed)
     if name == "lra_star_no_yield":
         return LRAStarPolicy(yield_to_priority=False, seed=seed)
     return RandomPolicy(seed=seed)
+
+
+def _check_policy_args(args: argparse.Namespace) -> None:
+    """Refuses flags the chosen policy would ignore; fills `--policy`'s default."""
+    if args.checkpoint and args.policy is not None:
+        raise ConfigError(
+            f"--policy {args.policy}: CHECKPOINT {args.checkpoint} acts; --policy picks a "
+            "classical policy when no CHECKPOINT is given (drop one of them)"
+        )
+    if not args.checkpoint:
+        given = [
+            flag
+            for flag, on in (
+                ("--greedy" if args.greedy else "--sample", args.greedy is not None),
+                ("--yield-conflicts", args.yield_conflicts),
+            )
+            if on
+        ]
+        if given:
+            raise ConfigError(
+                f"{' and '.join(given)}: for a CHECKPOINT only; --policy lra_star yields by "
+                "itself (lra_star_no_yield does not)"
+            )
+    args.policy = args.policy or "lra_star"
 
 
 def _key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
@@ -81,7 +114,11 @@ def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override an env_config field"
     )
-    p.add_argument("--policy", default="lra_star", choices=POLICIES)
+    p.add_argument(
+        "--policy",
+        choices=POLICIES,
+        help="without CHECKPOINT: the classical policy to run (lra_star)",
+    )
     p.add_argument(
         "--seed",
         type=int_range(0, MAX_SEED),
@@ -102,6 +139,7 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     mode.add_argument(
         "--sample", dest="greedy", action="store_false", help="sample actions (default)"
     )
+    p.set_defaults(greedy=None)  # None: neither flag given (sampled)
     p.add_argument(
         "--yield-conflicts",
         action="store_true",
@@ -440,6 +478,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"abmapper: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader left (`abmapper evaluate ... | head -3`): no traceback, and none again when
+        # Python flushes stdout at exit (the recipe of Python's `signal` docs).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

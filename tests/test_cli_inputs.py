@@ -6,7 +6,10 @@ good input runs. `cli.main` runs in-process, so hundreds of argument lists take 
 
 import os
 import string
+import subprocess
+import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 from cli_helpers import assert_one_line, run
@@ -231,3 +234,39 @@ def test_any_arguments_run_or_give_one_line(argv, capsys, tmp_path, monkeypatch)
         assert "Traceback" not in err
     else:
         assert "Traceback" not in err and out, argv
+
+
+# -- flags the chosen policy would ignore ----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "parts"),
+    [
+        (["evaluate", "some_checkpoint", "--policy", "random"], ["--policy random", "drop one"]),
+        (["render", "some_checkpoint", "--policy", "lra_star"], ["--policy lra_star"]),
+        (["evaluate", "--greedy"], ["--greedy: for a CHECKPOINT only"]),
+        (["evaluate", "--sample"], ["--sample: for a CHECKPOINT only"]),
+        (["render", "--yield-conflicts"], ["--yield-conflicts: for a CHECKPOINT only"]),
+        (["evaluate", "--policy", "random", "--greedy", "--yield-conflicts"], ["and"]),
+    ],
+)
+def test_flags_the_policy_would_ignore_are_refused(argv, parts, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(
+        [*argv, "--scenario", "tiny", "--episodes" if argv[0] == "evaluate" else "--seed", "1"],
+        capsys,
+    )
+    assert code == 2 and out == ""
+    assert_one_line(err, *parts)
+    assert not (tmp_path / "episode.gif").exists()
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path):
+    # `abmapper evaluate ... | head -1`: the pipe closes before the report is written.
+    script = Path(sys.executable).with_name("abmapper")
+    argv = [str(script), "evaluate", "--scenario", "tiny", "--episodes", "2"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc.stdout.close()  # before the interpreter has even imported the package
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
