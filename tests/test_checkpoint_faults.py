@@ -18,6 +18,7 @@ import torch
 from cli_helpers import assert_one_line, run
 
 import rllib_abmapper
+from rllib_abmapper import cli
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 
 MODULE = Path("learner_group", "learner", "rl_module", "team")
@@ -292,3 +293,40 @@ def test_a_folder_inside_a_checkpoint_is_read_as_its_checkpoint(
     ckpt = copy_of(checkpoints, tmp_path)
     code, out, err = run(["export", str(ckpt / inside), str(tmp_path / "p.pt")], capsys)
     assert code == 0 and f"from {ckpt / MODULE}" in out, err
+
+
+TUNED = """\
+faults-tiny:
+  run: ABMapper
+  env: abmapper_team
+  stop: {training_iteration: 2}
+  checkpoint_config: {checkpoint_frequency: 1, checkpoint_at_end: true, num_to_keep: 3}
+  config:
+    env_config: {scenario: tiny, rewards: {scale: 0.1}}
+    num_env_runners: 0
+    num_envs_per_env_runner: 4
+    train_batch_size_per_learner: 256
+    minibatch_size: 128
+    num_epochs: 1
+"""
+
+
+@pytest.mark.slow
+def test_an_experiment_of_abmapper_train_falls_back_past_a_truncated_checkpoint(
+    tmp_path, monkeypatch, capsys
+):
+    # The real layout Tune writes (experiment / trial / checkpoint_00000k), used as the README
+    # does: relative paths from the folder the user trained in.
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.yaml").write_text(TUNED)
+    argv = ["train", "tiny.yaml", "--storage-path", "results", "--num-cpus", "2"]
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    found = sorted(Path("results/faults-tiny").glob(f"*/checkpoint_*/{MODULE}"))
+    assert [p.parents[3].name for p in found] == ["checkpoint_000000", "checkpoint_000001"]
+    code, out, err = run(["evaluate", "results/faults-tiny", *TINY], capsys)
+    assert code == 0 and err == "" and "success_rate" in out
+    truncate(found[-1] / "module_state.pkl")
+    code, out, err = run(["evaluate", "results/faults-tiny", *TINY], capsys)
+    assert code == 0 and "success_rate" in out, err
+    assert_one_line(err, "checkpoint_000001", "module_state.pkl is truncated", "checkpoint_000000")
