@@ -24,6 +24,7 @@ import pickle
 import pickletools
 import sys
 from collections.abc import Iterator
+from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
@@ -190,27 +191,62 @@ def _checkpoint_of(module_dir: Path) -> Path:
     return module_dir.parents[len(MODULES_SUBDIR.parts) - 1]
 
 
-class _DropRLModuleConfigWarning(logging.Filter):
-    """Drops RLlib's `RLModule(config=...)` deprecation warning.
+def stored_class(ctor_file: Path) -> str:
+    """`module.QualName` of the class a complete `class_and_ctor_args.pkl` names (not imported)."""
+    strings: list[str] = []
+    with ctor_file.open("rb") as f:
+        for op, arg, _ in pickletools.genops(f):
+            if op.name == "STACK_GLOBAL" and len(strings) >= 2:
+                return f"{strings[-2]}.{strings[-1]}"
+            if op.name == "GLOBAL":
+                return str(arg).replace(" ", ".")
+            if isinstance(arg, str):
+                strings.append(arg)
+    return "?"
 
-    `RLModule.__init__` itself builds the deprecated `RLModuleConfig` for old custom models,
-    whichever arguments it was given, so the warning fires on every module constructed with the
-    new arguments, as this package's modules are.
+
+class _DropWarnings(logging.Filter):
+    """Drops two RLlib warnings while a checkpoint is opened.
+
+    * `RLModule(config=...)` deprecation: `RLModule.__init__` itself builds the deprecated
+      `RLModuleConfig` for old custom models, whichever arguments it was given, so it fires on
+      every module constructed with the new arguments, as this package's modules are;
+    * "Could not restore original class": `load_module` names the class itself, in its error.
     """
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "RLModuleConfig object" not in record.getMessage()
+        message = record.getMessage()
+        return "RLModuleConfig object" not in message and "restore original class" not in message
 
 
 @contextlib.contextmanager
-def _without_rlmodule_config_warning() -> Iterator[None]:
-    log = logging.getLogger("ray._common.deprecation")
-    quiet = _DropRLModuleConfigWarning()
-    log.addFilter(quiet)
+def _without_rllib_warnings() -> Iterator[None]:
+    logs = [
+        logging.getLogger(n) for n in ("ray._common.deprecation", "ray.rllib.utils.checkpoints")
+    ]
+    quiet = _DropWarnings()
+    for log in logs:
+        log.addFilter(quiet)
     try:
         yield
     finally:
-        log.removeFilter(quiet)
+        for log in logs:
+            log.removeFilter(quiet)
+
+
+def _class_problem(module_dir: Path, loaded: type | None) -> str | None:
+    """Why RLlib could not build the class the checkpoint names (None: it did)."""
+    ctor = module_dir / CTOR_FILE
+    named = stored_class(ctor)
+    if loaded is not None and f"{loaded.__module__}.{loaded.__qualname__}" == named:
+        return None
+    top = named.split(".")[0]
+    if find_spec(top) is None:
+        return f"checkpoint: {ctor} names the class {named}; its package {top!r} is not installed"
+    return (
+        f"checkpoint: {ctor} names the class {named}, which the installed {top!r} does not have "
+        "(written by another version of it?)"
+    )
 
 
 def load_module(path: str | Path, module_id: str = MODULE_ID) -> tuple[Any, Path]:
@@ -229,14 +265,20 @@ def load_module(path: str | Path, module_id: str = MODULE_ID) -> tuple[Any, Path
 
     module_dir = find_module_dir(path, module_id)
     try:
-        with _without_rlmodule_config_warning():
+        with _without_rllib_warnings():
             module = RLModule.from_checkpoint(module_dir.as_posix())
     except _LOAD_ERRORS as err:
+        problem = _class_problem(module_dir, None)
         detail = str(err).strip().splitlines()[0][:200] if str(err).strip() else ""
-        raise ConfigError(
-            f"checkpoint: {module_dir} cannot be loaded ({type(err).__name__}"
-            f"{': ' + detail if detail else ''})"
-        ) from err
+        if problem is None or "names the class ?" in problem:
+            problem = (
+                f"checkpoint: {module_dir} cannot be loaded ({type(err).__name__}"
+                f"{': ' + detail if detail else ''})"
+            )
+        raise ConfigError(problem) from err
+    problem = _class_problem(module_dir, type(module))
+    if problem:  # RLlib fell back to a bare RLModule
+        raise ConfigError(problem)
     if not callable(getattr(module, "actor_logits", None)):
         raise ConfigError(
             f"checkpoint: {module_dir} holds a {type(module).__module__}."

@@ -157,6 +157,19 @@ def damage(kind, ckpt, checkpoints=None):
     if kind == "state of another checkpoint":  # PPO's weights beside ABMapper's class
         shutil.copy(checkpoints["ppo"] / MODULE / "module_state.pkl", state)
         return ckpt, ["module_state.pkl", "lacks 38 of the 38 weights", "two checkpoints"]
+    if kind in ("class of a package not installed", "class this version lacks"):
+        # Same-length names keep the pickle valid: only what it names changes.
+        data = ctor.read_bytes()
+        old = b"rllib_abmapper.algorithms.abmapper.abmapper_rl_module"
+        if kind == "class this version lacks":
+            old = b"ABMapperTorchRLModule"
+            new = b"ABMapperTorchRLModulX"
+        else:
+            new = b"no_such_package".ljust(len(old), b"_")
+        ctor.write_bytes(data.replace(old, new, 1))
+        if kind == "class this version lacks":
+            return ckpt, ["ABMapperTorchRLModulX", "the installed 'rllib_abmapper' does not have"]
+        return ckpt, ["class_and_ctor_args.pkl", "package 'no_such_package", "not installed"]
     if kind == "a file instead of a folder":
         return state, ["module_state.pkl", "is a file"]
     if kind == "missing path":
@@ -184,6 +197,8 @@ FAULTS = [
     "not a pickle",
     "state file is a folder",
     "state of another checkpoint",
+    "class of a package not installed",
+    "class this version lacks",
     "a file instead of a folder",
     "missing path",
     "empty folder",
