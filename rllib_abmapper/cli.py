@@ -86,8 +86,8 @@ def _check_policy_args(args: argparse.Namespace) -> None:
         ]
         if given:
             raise ConfigError(
-                f"{' and '.join(given)}: for a CHECKPOINT only; --policy lra_star yields by "
-                "itself (lra_star_no_yield does not)"
+                f"{' and '.join(given)}: for a CHECKPOINT only; without one, --policy picks "
+                f"a classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
             )
     args.policy = args.policy or "lra_star"
 
@@ -150,7 +150,7 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Runs the evaluation and prints (or writes) its summary."""
-    check_output_files(("--json", args.json, ()), ("--gif", args.gif, ()))
+    check_output_files({"--json": args.json, "--gif": args.gif})
     env_config = _env_config(args)
     policy = _make_policy(args)
     report = evaluate(env_config, policy, args.episodes, args.seed)

@@ -84,11 +84,11 @@ def check_output_dir(path: str | os.PathLike, flag: str) -> Path:
     return target
 
 
-def check_output_files(*outputs: tuple[str, str | None, Iterable[str]]) -> None:
-    """`check_output_file` for each `(flag, path or None, suffixes)`; None paths are skipped."""
-    for flag, path, suffixes in outputs:
+def check_output_files(outputs: dict[str, str | None]) -> None:
+    """`check_output_file` for each `{flag: path}` given (None: the flag was not used)."""
+    for flag, path in outputs.items():
         if path is not None:
-            check_output_file(path, flag, suffixes)
+            check_output_file(path, flag)
 
 
 def int_range(low: int, high: int | None = None) -> Callable[[str], int]:

@@ -121,6 +121,14 @@ def truncate(file, keep=0.5):
     file.write_bytes(data[: int(len(data) * keep)])
 
 
+def rename_in(file, old, new):
+    """Replaces the first `old` in a pickle by `new` padded to its length (the pickle stays valid:
+    only what it names changes)."""
+    data = file.read_bytes()
+    assert old in data
+    file.write_bytes(data.replace(old, new.ljust(len(old), b"_"), 1))
+
+
 def damage(kind, ckpt, checkpoints=None):
     """Damages the checkpoint copy `ckpt`; returns (path to pass, parts of the expected line)."""
     module = ckpt / MODULE
@@ -157,19 +165,12 @@ def damage(kind, ckpt, checkpoints=None):
     if kind == "state of another checkpoint":  # PPO's weights beside ABMapper's class
         shutil.copy(checkpoints["ppo"] / MODULE / "module_state.pkl", state)
         return ckpt, ["module_state.pkl", "lacks 38 of the 38 weights", "two checkpoints"]
-    if kind in ("class of a package not installed", "class this version lacks"):
-        # Same-length names keep the pickle valid: only what it names changes.
-        data = ctor.read_bytes()
-        old = b"rllib_abmapper.algorithms.abmapper.abmapper_rl_module"
-        if kind == "class this version lacks":
-            old = b"ABMapperTorchRLModule"
-            new = b"ABMapperTorchRLModulX"
-        else:
-            new = b"no_such_package".ljust(len(old), b"_")
-        ctor.write_bytes(data.replace(old, new, 1))
-        if kind == "class this version lacks":
-            return ckpt, ["ABMapperTorchRLModulX", "the installed 'rllib_abmapper' does not have"]
-        return ckpt, ["class_and_ctor_args.pkl", "package 'no_such_package", "not installed"]
+    if kind == "class of a package not installed":
+        rename_in(ctor, b"rllib_abmapper.algorithms.abmapper.abmapper_rl_module", b"no_such_pkg")
+        return ckpt, ["class_and_ctor_args.pkl", "package 'no_such_pkg", "not installed"]
+    if kind == "class this version lacks":
+        rename_in(ctor, b"ABMapperTorchRLModule", b"ABMapperTorchRLModulX")
+        return ckpt, ["ABMapperTorchRLModulX", "the installed 'rllib_abmapper' does not have"]
     if kind == "a file instead of a folder":
         return state, ["module_state.pkl", "is a file"]
     if kind == "missing path":
