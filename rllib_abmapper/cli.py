@@ -167,7 +167,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     Returns:
         0 when every trial finished, 1 when any failed.
     """
-    from rllib_abmapper import tuned_yaml
+    from rllib_abmapper import final_evaluation, tuned_yaml
     from rllib_abmapper.cluster import parse_runtime_env, plugin_runtime_env
 
     if args.address and args.num_cpus is not None:
@@ -235,6 +235,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             failed += errors
     finally:
         ray.shutdown()
+    final_evaluation.run_final_evaluations(experiments, storage, trained=not failed)
     return 1 if failed else 0
 
 

@@ -53,6 +53,11 @@ ENVS: dict[str, tuple[str, str]] = {
     "non_crowded": ("non_crowded.yaml", "non-crowded"),
     "tiny": ("debug_tiny.yaml", "tiny (not in the paper)"),
 }
+#: `(method, env)` -> the file used instead of `ENVS`'s: `abmapper/crowded_1.yaml` is the quick
+#: start (yielding, re-planned routes, imitation of LRA*), not the paper's rules.
+ENV_FILE_OVERRIDES: dict[tuple[str, str], str] = {
+    ("abmapper", "crowded_1"): "crowded_1_paper_rules.yaml"
+}
 PAPER_ENVS = ("crowded_1", "crowded_2", "crowded_3", "non_crowded")
 #: The paper's Table "Comparison of success rate" (percent), SPEC section 1.
 PAPER_SUCCESS: dict[str, dict[str, float]] = {
@@ -192,7 +197,7 @@ def plan_sweep(
     for method in method_names:
         trainable, folder, _ = METHODS[method]
         for env in env_names:
-            path = root / folder / ENVS[env][0]
+            path = root / folder / ENV_FILE_OVERRIDES.get((method, env), ENVS[env][0])
             if not path.is_file():
                 raise ConfigError(
                     f"--tuned-dir: {path} does not exist (method {method}, env {env})"

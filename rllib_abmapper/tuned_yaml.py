@@ -62,6 +62,7 @@ from ray.tune import Callback
 from ray.tune.stopper import Stopper
 
 from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.final_evaluation import FinalEvaluation, check_final_evaluation
 from rllib_abmapper.registration import ENV_NAMES
 
 __all__ = [
@@ -94,6 +95,7 @@ EXPERIMENT_KEYS = (
     "checkpoint_config",
     "num_samples",
     "tune_config",
+    "final_evaluation",
 )
 
 #: Keys of the old `tune.run_experiments` format and where they went.
@@ -259,6 +261,7 @@ class Experiment:
             and `search_alg` as checked `{type: NAME, **arguments}` dicts (`make_tune_config`
             builds them).
         source: the file it came from, for messages.
+        final_evaluation: the held-out evaluation after training (`final_evaluation.py`), or None.
     """
 
     name: str
@@ -272,6 +275,7 @@ class Experiment:
     num_samples: int = 1
     tune_config: dict[str, Any] = dataclasses.field(default_factory=dict)
     source: str = "<yaml>"
+    final_evaluation: FinalEvaluation | None = None
 
 
 class MapAllAgentsTo:
@@ -1261,6 +1265,17 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
                     "set policies: [shared] and policy_mapping_fn: "
                     "{type: rllib_abmapper.tuned_yaml.MapAllAgentsTo, module_id: shared}"
                 )
+    final_eval = None
+    if "final_evaluation" in spec:
+        search = num_samples > 1 or _contains_search_space(config)
+        final_eval = check_final_evaluation(
+            spec["final_evaluation"],
+            env,
+            config.get("env_config"),
+            search,
+            f"{where}: final_evaluation",
+            errors,
+        )
     exp = Experiment(
         name=name,
         run=run,
@@ -1271,6 +1286,7 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
         num_samples=num_samples,
         tune_config=tune_cfg,
         source=source,
+        final_evaluation=final_eval,
     )
     return exp, errors
 

@@ -1,22 +1,34 @@
-# Expect: env_runners/success_rate about 0.91 after 15 min (81 iterations, 83k env steps) on a
-# 2-core CPU machine at load 2-5 (one unseeded run; the 60 minutes below are an upper bound).
-# Held out (5 unseen maps x 100 episodes): 91.2% sampled, 84.7% greedy under the paper's rules;
-# evaluated with agent_conflicts: yield 95.5% / 94.4%. With seed: 1 (15 min at load 2, 110 it):
-# 91.3% / 84.6%, yielding 95.4% / 95.0%. The paper's AB-Mapper reaches 81.45%
-# here, our LRA* 97.1% on the same episodes. crowded_1_yield.yaml trains with yielding.
-# The paper's own values are kept in comments; the settings below are the tuned ones.
-#   abmapper train tuned_examples/abmapper/crowded_1.yaml
+# The quick start: the best crowded I setting measured (README, AB-Mapper): agents that contest a
+# cell yield by a random priority, routes re-planned around finished agents, and imitation of
+# LRA* annealed from 1 to 0 over the first 30k env steps; no oscillation or off-route terms.
+# Expect: MEASURED_EXPECT
+# It stops on env steps, not time: the same policy on any machine, however busy (a time budget
+# stops a loaded machine after fewer updates). Then final_evaluation plays the final checkpoint
+# and LRA* on 5 maps the training never saw x 100 episodes and prints both, with the commands.
+# crowded_1_paper_rules.yaml keeps the paper's world rules (what `abmapper compare` trains).
+#   abmapper train tuned_examples/abmapper/crowded_1.yaml --storage-path results
 abmapper-crowded-1:
   run: ABMapper
   env: abmapper_team
-  stop: {time_total_s: 3600}
+  stop: {num_env_steps_sampled_lifetime: 61440}
   checkpoint_config: {checkpoint_frequency: 10, checkpoint_at_end: true, num_to_keep: 3}
+  final_evaluation: {episodes: 100, map_seeds: [100, 101, 102, 103, 104], seed: 50000,
+                     baseline: lra_star}
   config:
     env_config:
       scenario: crowded_1
       # Paper: static collision -5. With rewards x 0.1 that made staying the safest answer
       # on crowded I within 10-20 iterations (measured); -0.5 keeps agents exploring.
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # Paper: oscillation -0.3, off-route lambda 0.3; off here (crowded_1_yield.yaml says why).
+      rewards: {scale: 0.1, static_collision: -0.5, oscillation: 0.0, off_route_lambda: 0.0}
+      # Not in the paper: agents that contest a cell settle it by a random priority (README).
+      agent_conflicts: yield
+      # Not in the paper: routes re-planned around the finished agents that block them.
+      route_planning: around_finished
+      # Not in the paper: LRA*'s action for each robot in the infos, for imitation_coeff.
+      expert_actions: true
+    # Imitation of LRA*, weight 1 at the start, 0 from 30k env steps on (pure RL after that).
+    imitation_coeff: [[0, 1.0], [30000, 0.0]]
     num_env_runners: 0
     num_envs_per_env_runner: 4
     # Paper: actor 4e-5, critic 1e-4, one update per episode.
@@ -30,5 +42,6 @@ abmapper-crowded-1:
     minibatch_size: 256
     num_epochs: 4
     # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
-    model_config: {z_neighbours: 3, communication: bigru, agent_order: index, encoder: mlp,
+    # agent_order spatial (BicNet neighbours are map neighbours); the paper orders by index.
+    model_config: {z_neighbours: 3, communication: bigru, agent_order: spatial, encoder: mlp,
                    mask_blocked_moves: occupied}
