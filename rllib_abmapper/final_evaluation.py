@@ -395,7 +395,8 @@ def run_final_evaluation(
     path = Path(out_dir) / RESULT_FILE if out_dir is not None else None
     start = time.perf_counter()
     print(
-        f"final evaluation: playing {ckpt_dir} and {evaluation.baseline} on "
+        f"final evaluation: playing {ckpt_dir}"
+        f"{f' and {evaluation.baseline}' if evaluation.baseline else ''} on "
         f"{len(evaluation.map_seeds)} held-out maps x {evaluation.episodes} episodes ...",
         file=stream,
         flush=True,
