@@ -107,8 +107,10 @@ COMMANDS: dict[str, Step] = {
         files=("results/abmapper-crowded-1/final_evaluation.json",),
     ),
     f"{SETUP}.venv/bin/python -m pytest -q": skip("the test suite itself"),
-    ".venv/bin/abmapper evaluate results/abmapper-crowded-1 --scenario crowded_1 --episodes 100": run(
-        TINY, FEW, expect=(r"checkpoint results/abmapper-crowded-1 \(sampled actions\)", REPORT)
+    ".venv/bin/abmapper evaluate results/abmapper-crowded-1 --scenario crowded_1 --yield-conflicts": run(
+        TINY,
+        ("--yield-conflicts", "--yield-conflicts --episodes 2"),
+        expect=(r"checkpoint results/abmapper-crowded-1 \(sampled actions, yielding\)", REPORT),
     ),
     ".venv/bin/abmapper evaluate --policy lra_star --scenario crowded_1": run(
         expect=(r"policy lra_star on crowded_1", REPORT, r"100 episodes")
