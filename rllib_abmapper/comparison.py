@@ -3,8 +3,9 @@
 Every run trains one method on one environment with one seed from that method's tuned YAML
 (`tuned_examples/<method>/<env>.yaml`, `debug_tiny.yaml` for `tiny`, exceptions in
 `ENV_FILE_OVERRIDES`), its `stop:` replaced by the sweep's budget (env steps or episodes, the
-same for every method) and its `seed` by the run's. All runs are trials of one Ray Tune experiment, so they spread over the cores of the machine or a
-cluster (each trial asks for what its algorithm needs). After training, a trial saves a checkpoint
+same for every method) and its `seed` by the run's. All runs are trials of one Ray Tune
+experiment, so they spread over the cores of the machine or a cluster (each trial asks for what
+its algorithm needs). After training, a trial saves a checkpoint
 and evaluates the final policy on held-out episodes with `evaluation.evaluate` and
 `checkpoint_policy.CheckpointPolicy` (the same episodes for every method), then writes
 `OUT/runs/<run id>/result.json`. A rerun with the same `--out` skips every run that has its
