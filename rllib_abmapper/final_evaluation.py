@@ -168,6 +168,10 @@ def check_final_evaluation(
     if not isinstance(overrides, Mapping):
         errors.append(f"{where}.set: expected a mapping of env_config keys, got {overrides!r}")
         overrides = {}
+    elif "map_seed" in overrides:
+        errors.append(
+            f"{where}.set.map_seed: the maps are map_seeds; allowed: other env_config keys"
+        )
     if env != TEAM_ENV:
         errors.append(
             f"{where}: plays checkpoints of the team env; env is {env!r}, allowed: {TEAM_ENV}"
@@ -203,7 +207,9 @@ def check_final_evaluation(
         for map_seed in seeds:
             make_env_config({**world, "map_seed": map_seed})
     except ConfigError as err:
-        errors.append(f"{where}.set: {err}")
+        # One line per bad field (make_env_config heads a list of them with one line).
+        problems = [line.strip() for line in str(err).splitlines()]
+        errors.extend(f"{where}.set: {p}" for p in problems if p and not p.endswith("config:"))
     if len(errors) > before:
         return None
     return FinalEvaluation(
@@ -229,10 +235,9 @@ def _executable() -> str:
 
 
 def _yaml_value(value: Any) -> str:
-    """`value` as a `--set` value: YAML that reads back as `value` (plain where it can be)."""
-    if isinstance(value, str) and yaml.safe_load(value) == value:
-        return value
-    return json.dumps(value, separators=(", ", ": "))
+    """`value` as a `--set` value: one-line YAML that `yaml.safe_load` reads back as `value`."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=sys.maxsize).strip()
+    return text.removesuffix("\n...").strip()
 
 
 def _display_path(path: Path) -> str:
