@@ -371,21 +371,20 @@ def run_final_evaluation(
         What the JSON file holds: the checkpoint, the settings, each policy's summary and its
         per-map success rates and per-episode metrics.
     """
-    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+    from rllib_abmapper.checkpoint_policy import CheckpointPolicy, find_module_dir
 
     stream = stream or sys.stdout
     seed = evaluation.seed
+    ckpt_dir = _checkpoint_of(find_module_dir(checkpoint))
 
     def learned() -> Policy:
         return CheckpointPolicy(
-            checkpoint,
+            ckpt_dir,
             greedy=evaluation.greedy,
             seed=seed,
             yield_to_priority=evaluation.yield_conflicts,
         )
 
-    first = learned()
-    ckpt_dir = _checkpoint_of(Path(first.module_dir))
     makers: dict[str, Callable[[], Policy]] = {f"learned ({ckpt_dir.name})": learned}
     if evaluation.baseline is not None:
         makers[evaluation.baseline] = lambda: _baseline_policy(evaluation.baseline, seed)
@@ -410,9 +409,7 @@ def run_final_evaluation(
         for label, make in makers.items():
             # A fresh policy per map, seeded as `abmapper evaluate --seed` seeds it, so each
             # map's numbers are those of its printed command.
-            policy = first if first is not None else make()
-            first = None
-            report = evaluate(evaluation.world(map_seed), policy, evaluation.episodes, seed)
+            report = evaluate(evaluation.world(map_seed), make(), evaluation.episodes, seed)
             reports[label].episodes += report.episodes
             reports[label].agent_steps += report.agent_steps
             reports[label].seconds += report.seconds
@@ -430,7 +427,8 @@ def run_final_evaluation(
             _write_json(path, result)
     text = format_report(name, evaluation, ckpt_dir, reports, per_map)
     print(text, file=stream)
-    print(f"  ({time.perf_counter() - start:.0f} s; written to {path})", file=stream, flush=True)
+    saved = f"; written to {path}" if path is not None else ""
+    print(f"  ({time.perf_counter() - start:.0f} s{saved})", file=stream, flush=True)
     return result
 
 

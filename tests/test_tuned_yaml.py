@@ -60,7 +60,10 @@ def test_unknown_experiment_key_names_file_experiment_and_hint():
     line = next(x for x in msg.splitlines() if "'stpo'" in x)
     assert line.startswith("tests/data/bad_keys.yaml: experiment 'typos'")
     assert "did you mean 'stop'?" in line
-    assert "Allowed: checkpoint_config, config, env, num_samples, run, stop, tune_config" in line
+    assert (
+        "Allowed: checkpoint_config, config, env, final_evaluation, num_samples, run, stop, tune_config"
+        in line
+    )
 
 
 def test_unknown_config_key_has_did_you_mean_and_allowed_keys():
