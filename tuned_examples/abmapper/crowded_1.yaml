@@ -1,7 +1,7 @@
+# Expect: MEASURED_EXPECT
 # The quick start: the best crowded I setting measured (README, AB-Mapper): agents that contest a
 # cell yield by a random priority, routes re-planned around finished agents, and imitation of
 # LRA* annealed from 1 to 0 over the first 30k env steps; no oscillation or off-route terms.
-# Expect: MEASURED_EXPECT
 # It stops on env steps, not time: the same policy on any machine, however busy (a time budget
 # stops a loaded machine after fewer updates). Then final_evaluation plays the final checkpoint
 # and LRA* on 5 maps the training never saw x 100 episodes and prints both, with the commands.
