@@ -32,6 +32,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,17 +68,25 @@ class Step:
         edits: `(README text, shortened text)` replacements, applied in order.
         expect: regular expressions its output (stdout and stderr) must match.
         files: files it must write, relative to the working directory.
+        needs: a file an earlier command writes; when that one hit `RELATIVE_PATH_BUG`, this
+            one is not run (it is listed with it).
         skip: why it does not run here and what covers it instead (then nothing else is set).
     """
 
     edits: tuple[tuple[str, str], ...] = ()
     expect: tuple[str, ...] = ()
     files: tuple[str, ...] = ()
+    needs: str | None = None
     skip: str | None = None
 
 
-def run(*edits: tuple[str, str], expect: tuple[str, ...] = (), files: tuple[str, ...] = ()):
-    return Step(edits=edits, expect=expect, files=files)
+def run(
+    *edits: tuple[str, str],
+    expect: tuple[str, ...] = (),
+    files: tuple[str, ...] = (),
+    needs: str | None = None,
+) -> Step:
+    return Step(edits=edits, expect=expect, files=files, needs=needs)
 
 
 def skip(reason: str) -> Step:
@@ -208,7 +217,7 @@ COMMANDS: dict[str, Step] = {
         expect=(r"wrote policy.onnx \(onnx\)", r": 0 greedy actions differ"), files=("policy.onnx",)
     ),
     "python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 100": run(
-        FEW, expect=(r"policy.onnx on tiny: 2 episodes, success rate [\d.]+",)
+        FEW, expect=(r"policy.onnx on tiny: 2 episodes, success rate [\d.]+",), needs="policy.onnx"
     ),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml": skip(
         "names the training of the AB-Mapper block's first command, which runs (with results/)"
@@ -354,9 +363,14 @@ def test_readme_commands_run_as_written(tmp_path):
         if step.skip:
             continue
         command = shortened(readme, step)
+        if step.needs and relative_path_bug and not (tmp_path / step.needs).exists():
+            relative_path_bug.append(f"{command} (needs {step.needs})")
+            continue
         for yaml_file in re.findall(r"tuned_examples/\S+\.yaml", command):
             shorten_yaml(ROOT / yaml_file, tmp_path / yaml_file)
+        start = time.perf_counter()
         output = sh(command, step)
+        print(f"{time.perf_counter() - start:6.1f} s  {command}")  # shown with pytest -s
         if readme.endswith(f"train {CROWDED_1} --storage-path results"):
             # The quick start ends with its rerun commands; each prints its map's success rate.
             summary = json.loads(
