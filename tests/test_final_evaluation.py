@@ -9,14 +9,11 @@ import shlex
 from pathlib import Path
 
 import pytest
-import ray
-import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_export import tiny_checkpoint  # noqa: F401  (a pytest fixture)
 
-import rllib_abmapper
 from rllib_abmapper import cli, tuned_yaml
-from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.final_evaluation import (
     DEFAULTS,
@@ -155,29 +152,7 @@ def test_nothing_is_evaluated_after_a_failed_or_searched_training(tmp_path, caps
     )
 
 
-# -- a real checkpoint ---------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    torch.set_num_threads(1)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    rllib_abmapper.register()
-    config = (
-        ABMapperConfig()
-        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=1)
-        .training(train_batch_size_per_learner=256, minibatch_size=128, num_epochs=1)
-        .debugging(seed=1)
-    )
-    algo = config.build_algo()
-    try:
-        algo.train()
-        path = algo.save(str(tmp_path_factory.mktemp("ckpt"))).checkpoint.path
-    finally:
-        algo.stop()
-        ray.shutdown()
-    return path
+# -- a real checkpoint (test_export's: one iteration of ABMapper on tiny) -------------------------
 
 
 def _success_rate(stdout: str) -> float:
@@ -186,7 +161,9 @@ def _success_rate(stdout: str) -> float:
 
 @pytest.mark.slow
 def test_printed_commands_rerun_each_map_and_results_are_written_map_by_map(
-    tiny_checkpoint, tmp_path, capsys
+    tiny_checkpoint,  # noqa: F811
+    tmp_path,
+    capsys,
 ):
     evaluation = FinalEvaluation(
         4,
