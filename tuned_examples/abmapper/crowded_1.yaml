@@ -1,4 +1,7 @@
-# Expect: MEASURED_EXPECT
+# Expect: env_runners/success_rate 0.95-0.97 from iteration 12 on, 0.977 at 60 iterations (61.5k
+# env steps, 17 min on a 2-core CPU machine at load 3-7; one unseeded run, docs/results.md).
+# Held out, as final_evaluation prints it: 97.48% +- 0.28, LRA* 97.67% +- 0.29 on the same 500
+# episodes (paired -0.19 +- 0.29 points).
 # The quick start: the best crowded I setting measured (README, AB-Mapper): agents that contest a
 # cell yield by a random priority, routes re-planned around finished agents, and imitation of
 # LRA* annealed from 1 to 0 over the first 30k env steps; no oscillation or off-route terms.
