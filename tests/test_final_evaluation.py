@@ -176,7 +176,8 @@ def test_printed_commands_rerun_each_map_and_results_are_written_map_by_map(
     )
     result = run_final_evaluation("exp", evaluation, tiny_checkpoint, out_dir=tmp_path)
     printed = capsys.readouterr().out
-    assert re.search(r"learned \(ckpt0\)\s+[\d.]+% \+- [\d.]+", printed)  # the folder's name
+    name = re.escape(Path(tiny_checkpoint).name)  # the row names the checkpoint folder
+    assert re.search(rf"learned \({name}\)\s+[\d.]+% \+- [\d.]+", printed)
     assert "learned - lra_star, paired over the same episodes" in printed
     saved = json.loads((tmp_path / "final_evaluation.json").read_text())  # strict JSON
     assert saved["maps_done"] == [100, 101]
