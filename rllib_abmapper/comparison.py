@@ -1,10 +1,11 @@
 """`abmapper compare`: the paper's comparison (methods x environments x seeds) with one command.
 
 Every run trains one method on one environment with one seed from that method's tuned YAML
-(`tuned_examples/<method>/<env>.yaml`, `debug_tiny.yaml` for `tiny`), its `stop:` replaced by the
-sweep's budget (env steps or episodes, the same for every method) and its `seed` by the run's.
-All runs are trials of one Ray Tune experiment, so they spread over the cores of the machine or a
-cluster (each trial asks for what its algorithm needs). After training, a trial saves a checkpoint
+(`tuned_examples/<method>/<env>.yaml`, `debug_tiny.yaml` for `tiny`, exceptions in
+`ENV_FILE_OVERRIDES`), its `stop:` replaced by the sweep's budget (env steps or episodes, the
+same for every method) and its `seed` by the run's. All runs are trials of one Ray Tune
+experiment, so they spread over the cores of the machine or a cluster (each trial asks for what
+its algorithm needs). After training, a trial saves a checkpoint
 and evaluates the final policy on held-out episodes with `evaluation.evaluate` and
 `checkpoint_policy.CheckpointPolicy` (the same episodes for every method), then writes
 `OUT/runs/<run id>/result.json`. A rerun with the same `--out` skips every run that has its
@@ -52,6 +53,11 @@ ENVS: dict[str, tuple[str, str]] = {
     "crowded_3": ("crowded_3.yaml", "crowded III"),
     "non_crowded": ("non_crowded.yaml", "non-crowded"),
     "tiny": ("debug_tiny.yaml", "tiny (not in the paper)"),
+}
+#: `(method, env)` -> the file used instead of `ENVS`'s: `abmapper/crowded_1.yaml` is the quick
+#: start (yielding, re-planned routes, imitation of LRA*), not the paper's rules.
+ENV_FILE_OVERRIDES: dict[tuple[str, str], str] = {
+    ("abmapper", "crowded_1"): "crowded_1_paper_rules.yaml"
 }
 PAPER_ENVS = ("crowded_1", "crowded_2", "crowded_3", "non_crowded")
 #: The paper's Table "Comparison of success rate" (percent), SPEC section 1.
@@ -192,7 +198,7 @@ def plan_sweep(
     for method in method_names:
         trainable, folder, _ = METHODS[method]
         for env in env_names:
-            path = root / folder / ENVS[env][0]
+            path = root / folder / ENV_FILE_OVERRIDES.get((method, env), ENVS[env][0])
             if not path.is_file():
                 raise ConfigError(
                     f"--tuned-dir: {path} does not exist (method {method}, env {env})"
