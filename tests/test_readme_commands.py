@@ -52,10 +52,6 @@ SHORT_CONFIG = {
     "num_envs_per_env_runner": 1,
 }
 SHORT_FINAL_EVALUATION = {"episodes": 2, "map_seeds": [100, 101]}
-# Relative checkpoint paths crash `evaluate`, `render` and `export` (and the commands the final
-# evaluation prints) with this pyarrow error until helper D's fix of issue 13 is merged: steps
-# that hit it are collected and the test xfails naming them. Remove this once D's fix is in.
-RELATIVE_PATH_BUG = "URI has empty scheme"
 TRAIN_PROGRESS = r"iter 1 \| env steps [\d,]+ \| return -?[\d.]+ \| success [\d.]+ \| collisions"
 REPORT = r"success_rate\s+[\d.]+\s+\+-.*\ncollision_rate.*\nextra_time"
 
@@ -68,8 +64,7 @@ class Step:
         edits: `(README text, shortened text)` replacements, applied in order.
         expect: regular expressions its output (stdout and stderr) must match.
         files: files it must write, relative to the working directory.
-        needs: a file an earlier command writes; when that one hit `RELATIVE_PATH_BUG`, this
-            one is not run (it is listed with it).
+        needs: a file an earlier command must have written before this one runs.
         skip: why it does not run here and what covers it instead (then nothing else is set).
     """
 
@@ -154,6 +149,38 @@ COMMANDS: dict[str, Step] = {
         ("--yield-conflicts", "--yield-conflicts --episodes 2"),
         expect=(r"'route_planning': 'around_finished'", REPORT),
     ),
+    # The `rllib` command (its own results folder, so the AB-Mapper block below starts afresh).
+    "rllib train file tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
+        ("--storage-path results", "--storage-path results_rllib --stop-iters 1"),
+        expect=(TRAIN_PROGRESS,),
+    ),
+    "rllib train --algo PPO --env CartPole-v1 --stop '{\"training_iteration\": 30}' "
+    "--num-env-runners 1": run(
+        ('{"training_iteration": 30}', '{"training_iteration": 1}'),
+        (
+            "--num-env-runners 1",
+            (
+                "--num-env-runners 1 --config "
+                '\'{"train_batch_size_per_learner": 256, "minibatch_size": 64, "num_epochs": 1}\''
+            ),
+        ),
+        expect=(r"iter 1 \| env steps",),
+    ),
+    "rllib train --algo PPO --env abmapper_per_agent --config "
+    '\'{"env_config": {"scenario": "tiny"}}\' --stop \'{"training_iteration": 10}\' '
+    "--num-env-runners 1 --storage-path results": skip(
+        "tests/test_rllib_cli.py trains PPO on abmapper_per_agent (tiny) for one iteration"
+    ),
+    "rllib evaluate results/abmapper-debug-tiny --episodes 100 --out eval.json": run(
+        ("results/", "results_rllib/"), FEW, expect=(REPORT,), files=("eval.json",)
+    ),
+    "rllib example list --filter crowded_1": run(expect=(r"abmapper/crowded_1_yield",)),
+    "rllib example get abmapper/crowded_1_yield": run(expect=(r"run: ABMapper",)),
+    "rllib example run abmapper/debug_tiny --storage-path results": run(
+        ("--storage-path results", "--storage-path results_example --stop-iters 1"),
+        expect=(TRAIN_PROGRESS,),
+    ),
+    "python -m rllib_abmapper.rllib_cli": skip("names the module; `rllib` runs it above"),
     # AB-Mapper: train, resume, evaluate, render.
     "abmapper train FILE.yaml": skip("names the command (placeholder); its forms run below"),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
@@ -227,7 +254,7 @@ COMMANDS: dict[str, Step] = {
 
 _FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.MULTILINE | re.DOTALL)
 _INLINE = re.compile(r"`([^`]+)`")
-_RUNS = re.compile(r"(^|[\s/])(abmapper|python -m rllib_abmapper)\b")
+_RUNS = re.compile(r"(^|[\s/])(abmapper|rllib|python -m rllib_abmapper)\b")
 _NAME_ONLY = re.compile(r"(\.venv/bin/)?abmapper \w+")
 
 
@@ -335,7 +362,6 @@ def test_readme_commands_run_as_written(tmp_path):
     (tmp_path / ".venv").symlink_to(venv, target_is_directory=True)
     env = {"PATH": f"{tmp_path / '.venv' / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path)}
     env["OMP_NUM_THREADS"] = "1"
-    relative_path_bug: list[str] = []
 
     def sh(command: str, step: Step) -> str:
         done = subprocess.run(
@@ -348,9 +374,6 @@ def test_readme_commands_run_as_written(tmp_path):
             timeout=600,
         )
         output = done.stdout + done.stderr
-        if done.returncode != 0 and RELATIVE_PATH_BUG in output:
-            relative_path_bug.append(command)
-            return output
         assert done.returncode == 0, f"{command}\nexited {done.returncode}:\n{output[-6000:]}"
         for pattern in step.expect:
             assert re.search(pattern, output), f"{command}\ndid not print {pattern!r}:\n{output}"
@@ -363,9 +386,8 @@ def test_readme_commands_run_as_written(tmp_path):
         if step.skip:
             continue
         command = shortened(readme, step)
-        if step.needs and relative_path_bug and not (tmp_path / step.needs).exists():
-            relative_path_bug.append(f"{command} (needs {step.needs})")
-            continue
+        if step.needs:
+            assert (tmp_path / step.needs).exists(), f"{command}: no {step.needs} written before"
         for yaml_file in re.findall(r"tuned_examples/\S+\.yaml", command):
             shorten_yaml(ROOT / yaml_file, tmp_path / yaml_file)
         start = time.perf_counter()
@@ -383,8 +405,6 @@ def test_readme_commands_run_as_written(tmp_path):
                 (r"learned \(checkpoint_\d+\)", "lra_star"), reruns, strict=True
             ):
                 rerun_output = sh(rerun, Step())
-                if rerun in relative_path_bug:
-                    continue
                 assert _evaluate_success(rerun_output) == pytest.approx(
                     _per_map_success(output, label), abs=0.051
                 ), f"{rerun}\n{rerun_output}\n{output}"
@@ -392,8 +412,3 @@ def test_readme_commands_run_as_written(tmp_path):
             assert (
                 json.loads((tmp_path / "lra.json").read_text())["summary"]["success_rate"]["n"] == 2
             )
-    if relative_path_bug:
-        pytest.xfail(
-            "relative checkpoint paths crash (needs helper D's fix of issue 13): "
-            + "; ".join(relative_path_bug)
-        )
