@@ -8,7 +8,9 @@ colleagues wrote, as with any RLlib checkpoint.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -16,6 +18,7 @@ import torch
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import settle_by_priority
+from rllib_abmapper.evaluation import episode_generators
 from rllib_abmapper.multi_agent_envs import team_observation
 
 MODULE_ID = "team"
@@ -78,8 +81,8 @@ class CheckpointPolicy:
         self.expected = tuple(space.shape)
         self.vector_size = int(self.module.observation_space["vector"].shape[-1])
 
-    def act(self, world: GridWorld) -> np.ndarray:
-        """`(N,)` actions for the world's last observation."""
+    def check(self, world: GridWorld) -> None:
+        """Raises `ConfigError` when the world's observations do not fit the module."""
         grid, vector = world.last_observation
         if tuple(grid.shape) != self.expected:
             raise ConfigError(
@@ -92,24 +95,123 @@ class CheckpointPolicy:
                 f"{self.vector_size}; this scenario gives {vector.shape[-1]} (observe_waiting "
                 "adds one entry: --set observe_waiting=true or false, as in training)"
             )
-        obs = {
-            k: torch.from_numpy(v)[None] for k, v in team_observation(world, grid, vector).items()
-        }
+
+    def act(self, world: GridWorld) -> np.ndarray:
+        """`(N,)` actions for the world's last observation (the policy's own generators)."""
+        n = world.num_agents
+        uniforms = None
+        if not self.greedy:
+            uniforms = torch.rand(n, generator=self.generator, dtype=torch.float64).numpy()[None]
+        priorities = self.rng.random((1, n)) if self.yield_to_priority else None
+        return self._choose([world], uniforms, priorities)[0]
+
+    def episode_state(self, seed: int) -> list[np.random.Generator]:
+        """The episode's generators of sampled actions and of yielding priorities."""
+        return episode_generators(seed, 2)
+
+    def act_batch(
+        self, worlds: Sequence[GridWorld], states: Sequence[list[np.random.Generator]]
+    ) -> np.ndarray:
+        """`(B, N)` actions for `B` worlds from one forward of the module.
+
+        World `b` draws from `states[b]` only, and its actions are those of a forward of its
+        observation alone (see `choose_actions`), so they do not depend on the other worlds.
+        """
+        n = worlds[0].num_agents
+        uniforms = None if self.greedy else np.stack([s[0].random(n) for s in states])
+        priorities = np.stack([s[1].random(n) for s in states]) if self.yield_to_priority else None
+        return self._choose(worlds, uniforms, priorities)
+
+    def _logits(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
+        """`(B, N, A)` float32 logits of the worlds' last observations, `(B, N)` bool alive."""
+        obs = [team_observation(w, *w.last_observation) for w in worlds]
+        batch = {k: torch.from_numpy(np.stack([o[k] for o in obs])) for k in obs[0]}
         with torch.no_grad():
-            logits = self.module.actor_logits(obs)[0]  # (N, A)
-        if self.greedy:
-            actions = logits.argmax(-1).numpy()
-        else:
-            probs = torch.softmax(logits, dim=-1)
-            actions = torch.multinomial(probs, 1, generator=self.generator)[:, 0].numpy()
-        if self.yield_to_priority:
-            actions = self._yield(world, actions)
+            logits = self.module.actor_logits(batch).numpy()
+        return logits, batch["alive"].numpy() > 0.5
+
+    def _choose(
+        self,
+        worlds: Sequence[GridWorld],
+        uniforms: np.ndarray | None,
+        priorities: np.ndarray | None,
+    ) -> np.ndarray:
+        """`(B, N)` actions: greedy (`uniforms` None) or sampled by `(B, N)` uniforms."""
+        self.check(worlds[0])  # the worlds of one call share one config
+        logits, alive = self._logits(worlds)
+        actions, unsure = choose_actions(logits, uniforms, alive)
+        if len(worlds) > 1:
+            # A decision this close to flipping is made again from the world's own forward,
+            # the one-world computation, so batching never changes an action.
+            for b in np.flatnonzero(unsure):
+                one, _ = self._logits([worlds[b]])
+                u = None if uniforms is None else uniforms[b : b + 1]
+                actions[b] = choose_actions(one, u, alive[b : b + 1])[0][0]
+        if priorities is not None:
+            for b, world in enumerate(worlds):
+                actions[b] = self._yield(world, actions[b], priorities[b])
         return actions
 
-    def _yield(self, world: GridWorld, actions: np.ndarray) -> np.ndarray:
+    def _yield(self, world: GridWorld, actions: np.ndarray, priorities: np.ndarray) -> np.ndarray:
         """`actions` with the losers of conflicts between the team's own moves set to stay."""
         pos = world.hist[0]
         target = world.grid_map.neighbours(world.config.connectivity)[pos, actions]
         wants = world.active & (actions != 0) & (target >= 0)
-        go = settle_by_priority(pos, target, wants, self.rng.random(pos.size), world.grid_map)
+        go = settle_by_priority(pos, target, wants, priorities, world.grid_map)
         return np.where(wants & ~go, 0, actions)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A copy (a worker process of `evaluate`) loads the module again from its folder.
+        state = {k: v for k, v in self.__dict__.items() if k not in ("module", "generator")}
+        state["generator_state"] = self.generator.get_state().numpy()  # not via shared memory
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        torch.set_num_threads(1)
+        generator_state = state.pop("generator_state")
+        self.__dict__.update(state)
+        self.module = RLModule.from_checkpoint(str(self.module_dir))
+        self.module.eval()
+        self.generator = torch.Generator()
+        self.generator.set_state(torch.from_numpy(generator_state))
+
+
+#: Relative margin under which a decision made from a batched forward is made again from the
+#: world's own forward. Batched and one-world forwards of the same observation differ by float
+#: rounding (measured: at most 6e-8 on logits of magnitude about 1, crowded I and III, B = 1 vs
+#: 16); a decision can only differ where its margin is below twice that.
+DECISION_MARGIN = 4e-6
+
+
+def choose_actions(
+    logits: np.ndarray, uniforms: np.ndarray | None, alive: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy or inverse-CDF sampled actions, and the worlds where a decision was close.
+
+    Args:
+        logits: `(B, N, A)` float32 logits (blocked moves at -1e9 get probability 0).
+        uniforms: `(B, N)` uniforms in [0, 1) for sampling, or None for greedy actions.
+        alive: `(B, N)` bool, agents whose actions matter.
+
+    Returns:
+        `(B, N)` int64 actions, and `(B,)` bool: some live agent's decision is within
+        `DECISION_MARGIN` (scaled by the largest logit) of another action.
+    """
+    z = logits.astype(np.float64)
+    tol = DECISION_MARGIN * (1.0 + np.abs(np.where(z > -1e8, z, 0.0)).max(-1))  # (B, N)
+    if uniforms is None:
+        actions = z.argmax(-1)
+        top = np.take_along_axis(z, actions[..., None], -1)[..., 0]
+        np.put_along_axis(z, actions[..., None], -np.inf, -1)
+        close = top - z.max(-1) < tol
+    else:
+        p = np.exp(z - z.max(-1, keepdims=True))
+        c = np.cumsum(p, -1)
+        c /= c[..., -1:]
+        # The first action whose cumulative probability passes u; zero-probability (masked)
+        # actions never are, as their cumulative value equals the one before.
+        actions = (c <= uniforms[..., None]).sum(-1)
+        close = (np.abs(c[..., :-1] - uniforms[..., None]) < tol[..., None]).any(-1)
+    return actions.astype(np.int64), (close & alive).any(-1)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -95,23 +96,87 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _json_safe(value: Any) -> Any:
+    """`value` with every non-finite float as None: strict JSON has no NaN or Infinity."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+class _JsonLines:
+    """`--json FILE`: one JSON object per line, each written and flushed as it comes.
+
+    Line 1 `{"evaluate": {...}}` (what ran), then one `{"episode": k, "seed": s, ...metrics}`
+    per episode as it ends (in the order they end), last `{"summary": {...}, ...}`. A crash
+    keeps every finished episode; NaN (no arrival yet, one episode) is written as null.
+    """
+
+    def __init__(self, path: str, header: dict[str, Any]):
+        self.file = open(path, "w")  # noqa: SIM115 (closed in close())
+        self.write({"evaluate": header})
+
+    def write(self, record: dict[str, Any]) -> None:
+        self.file.write(json.dumps(_json_safe(record), allow_nan=False) + "\n")
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    """Runs the evaluation and prints (or writes) its summary."""
+    """Runs the evaluation and prints its summary (and streams it to `--json`)."""
+    for flag, value in (("--workers", args.workers), ("--batch-size", args.batch_size)):
+        if value < 1:
+            raise ConfigError(f"{flag}: {value} is not allowed; allowed: 1 or more")
+    if args.episodes < 0 or args.seed < 0:
+        bad = "--episodes" if args.episodes < 0 else "--seed"
+        raise ConfigError(f"{bad}: must be 0 or more")
     env_config = _env_config(args)
     policy = _make_policy(args)
-    report = evaluate(env_config, policy, args.episodes, args.seed)
     label = (
         f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions"
         f"{', yielding' if args.yield_conflicts else ''})"
         if args.checkpoint
         else f"policy {args.policy}"
     )
+    out = on_episode = None
+    if args.json:
+        header = {"policy": label, "scenario": args.scenario, "env_config": env_config}
+        header.update(seed=args.seed, episodes=args.episodes)
+        out = _JsonLines(args.json, header)
+
+        def on_episode(k: int, metrics: dict[str, float]) -> None:
+            out.write({"episode": k, "seed": args.seed + k, **metrics})
+
+    try:
+        report = evaluate(
+            env_config,
+            policy,
+            args.episodes,
+            args.seed,
+            batch_size=args.batch_size,
+            workers=args.workers,
+            on_episode=on_episode,
+        )
+        if out is not None:
+            out.write(
+                {
+                    "summary": report.summary(),
+                    "episodes": len(report.episodes),
+                    "agent_steps": report.agent_steps,
+                    "seconds": report.seconds,
+                }
+            )
+    finally:
+        if out is not None:
+            out.close()
     print(f"{label} on {args.scenario} ({env_config})")
     print(report.format())
     print(f"throughput: {report.agent_steps / max(report.seconds, 1e-9):,.0f} agent-steps/s")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"summary": report.summary(), "episodes": report.episodes}, f, indent=1)
     if args.gif:
         _render(env_config, policy, args.seed, args.gif, args.cell_px)
     return 0
@@ -330,7 +395,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_checkpoint_args(ev)
     _add_env_args(ev)
     ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument("--json", help="write the summary and per-episode metrics here")
+    ev.add_argument(
+        "--json",
+        metavar="FILE",
+        help="stream the results here as JSON lines: a header, each episode as it ends, "
+        "the summary last",
+    )
+    ev.add_argument(
+        "--workers", type=int, default=1, help="processes to spread the episodes over (1)"
+    )
+    ev.add_argument(
+        "--batch-size",
+        type=int,
+        default=16,
+        help="worlds stepped side by side per process, one policy call per step for all (16)",
+    )
     ev.add_argument("--gif", help="also write a GIF of the first episode here")
     ev.add_argument("--cell-px", type=int, default=8)
     ev.set_defaults(func=cmd_evaluate)

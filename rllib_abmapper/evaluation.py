@@ -2,24 +2,40 @@
 
 Learned and classical policies go through the same loop and the same seeds, so their numbers are
 comparable: episode `k` of an evaluation with seed `s` is always the world reset with seed
-`s + k`.
+`s + k`, and the policy's own randomness in that episode (sampled actions, yielding priorities,
+LRA*'s agitation) comes from generators drawn from `s + k` alone (`episode_generators`).
+
+`evaluate` keeps `batch_size` worlds in flight, one episode each, and asks a `BatchPolicy` for all
+their actions with one call per step (for a learned policy: one module forward for all worlds);
+a world whose episode ends starts the next episode at once. With `workers > 1` the episodes are
+dealt round-robin to that many processes (Python's `multiprocessing`, spawned; not Ray), each
+with its own batch. Since nothing in an episode depends on the other episodes, every
+`batch_size` and `workers` gives the same per-episode results; `on_episode` sees each episode as
+it ends.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+import multiprocessing
+import queue
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rllib_abmapper.env.config import EnvConfig
+from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_rgb
 
 #: Metrics reported with a mean and a 95% interval over episodes.
 REPORTED = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
+
+#: `on_episode(k, metrics)`: episode `k` (world seed `seed + k`) has ended with these metrics.
+EpisodeCallback = Callable[[int, dict[str, float]], None]
 
 
 class Policy(Protocol):
@@ -28,6 +44,31 @@ class Policy(Protocol):
     def act(self, world: GridWorld) -> np.ndarray:
         """Actions of all agents for the current step."""
         ...
+
+
+@runtime_checkable
+class BatchPolicy(Protocol):
+    """A policy that acts for several worlds in one call, with per-episode randomness.
+
+    `evaluate` and `run_episode` use this form when a policy has it (the classical and learned
+    policies of this package do), and `act` otherwise.
+    """
+
+    def episode_state(self, seed: int) -> Any:
+        """What the policy keeps for one episode (its generators, ...), a function of `seed` only."""
+        ...
+
+    def act_batch(self, worlds: Sequence[GridWorld], states: Sequence[Any]) -> np.ndarray:
+        """`(B, N)` actions for `B` worlds, `states[b]` the episode state of `worlds[b]`."""
+        ...
+
+
+def episode_generators(seed: int, count: int) -> list[np.random.Generator]:
+    """`count` independent generators for the policy in the episode whose world seed is `seed`.
+
+    Children of `SeedSequence(seed)`, so they never replay the world's own stream (the root).
+    """
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(count)]
 
 
 class RandomPolicy:
@@ -40,13 +81,28 @@ class RandomPolicy:
         """`(N,)` random actions."""
         return self.rng.integers(0, world.num_actions, world.num_agents)
 
+    def episode_state(self, seed: int) -> np.random.Generator:
+        """The episode's generator."""
+        return episode_generators(seed, 1)[0]
+
+    def act_batch(
+        self, worlds: Sequence[GridWorld], states: Sequence[np.random.Generator]
+    ) -> np.ndarray:
+        """`(B, N)` random actions, world `b`'s from `states[b]`."""
+        return np.stack(
+            [
+                g.integers(0, w.num_actions, w.num_agents)
+                for w, g in zip(worlds, states, strict=True)
+            ]
+        )
+
 
 @dataclass
 class EvaluationReport:
     """Per-episode metrics of an evaluation and their summary.
 
     Attributes:
-        episodes: one `GridWorld.metrics()` dict per episode.
+        episodes: one `GridWorld.metrics()` dict per episode, in episode order.
         agent_steps: agent-steps simulated (active agents only).
         seconds: wall time of the roll-outs.
     """
@@ -78,23 +134,168 @@ class EvaluationReport:
         return "\n".join(lines)
 
 
+def _actions(policy: Policy, worlds: Sequence[GridWorld], states: Sequence[Any]) -> np.ndarray:
+    """`(B, N)` actions of `policy` for `worlds`, batched when the policy can."""
+    if isinstance(policy, BatchPolicy):
+        return policy.act_batch(worlds, states)
+    return np.stack([policy.act(w) for w in worlds])
+
+
+def _episode_state(policy: Policy, seed: int) -> Any:
+    return policy.episode_state(seed) if isinstance(policy, BatchPolicy) else None
+
+
 def run_episode(
     world: GridWorld,
     policy: Policy,
     seed: int,
     on_step: Callable[[GridWorld], None] | None = None,
 ) -> tuple[dict[str, float], int]:
-    """Plays one episode; returns its metrics and the number of active agent-steps."""
+    """Plays one episode (the same as episode `seed - s` of `evaluate(..., seed=s)`).
+
+    Returns:
+        Its metrics and the number of active agent-steps.
+    """
     world.reset(seed=seed)
+    state = [_episode_state(policy, seed)]
     if on_step is not None:
         on_step(world)
     agent_steps = 0
     while not world.episode_over:
         agent_steps += int(world.active.sum())
-        world.step(policy.act(world))
+        world.step(_actions(policy, [world], state)[0])
         if on_step is not None:
             on_step(world)
     return world.metrics(), agent_steps
+
+
+class _Slot:
+    """One world of the batch and the episode it is playing."""
+
+    def __init__(self, world: GridWorld):
+        self.world = world
+        self.episode = -1
+        self.state: Any = None
+        self.agent_steps = 0
+
+
+def play_episodes(
+    env_config: Mapping[str, Any] | EnvConfig | None,
+    policy: Policy,
+    episodes: Sequence[int],
+    seed: int,
+    batch_size: int,
+    emit: Callable[[int, dict[str, float], int], None],
+) -> None:
+    """Plays episodes side by side, one policy call per step for all worlds in flight.
+
+    Args:
+        env_config: the world's settings.
+        policy: the policy; a `BatchPolicy` gets all worlds in one call.
+        episodes: indices `k` of the episodes to play; episode `k` has world seed `seed + k`.
+        seed: seed of episode 0.
+        batch_size: worlds in flight.
+        emit: called as `emit(k, metrics, agent_steps)` when episode `k` ends.
+    """
+    config = make_env_config(env_config)
+    pending = list(reversed(episodes))
+    slots = [_Slot(GridWorld(config)) for _ in range(min(batch_size, len(pending)))]
+
+    def start(slot: _Slot) -> bool:
+        """Starts the next pending episode in `slot`; False when none is left."""
+        while pending:
+            slot.episode = k = pending.pop()
+            slot.world.reset(seed=seed + k)
+            slot.state, slot.agent_steps = _episode_state(policy, seed + k), 0
+            if not slot.world.episode_over:
+                return True
+            emit(k, slot.world.metrics(), 0)
+        return False
+
+    live = [s for s in slots if start(s)]
+    while live:
+        actions = _actions(policy, [s.world for s in live], [s.state for s in live])
+        still = []
+        for slot, act in zip(live, actions, strict=True):
+            world = slot.world
+            slot.agent_steps += int(world.active.sum())
+            world.step(act)
+            if world.episode_over:
+                emit(slot.episode, world.metrics(), slot.agent_steps)
+                if not start(slot):
+                    continue
+            still.append(slot)
+        live = still
+
+
+def _worker(
+    env_config: EnvConfig,
+    policy: Policy,
+    episodes: list[int],
+    seed: int,
+    batch_size: int,
+    out: Any,
+) -> None:
+    """A worker process of `evaluate`: plays its episodes, sends each result to `out`."""
+    try:
+        play_episodes(
+            env_config, policy, episodes, seed, batch_size, lambda *r: out.put(("episode", *r))
+        )
+        out.put(("done",))
+    except ConfigError as err:
+        out.put(("error", str(err), True))
+    except Exception:  # noqa: BLE001 (the parent re-raises it, with the worker's traceback in the message)
+        out.put(("error", traceback.format_exc(), False))
+
+
+def _play_in_workers(
+    config: EnvConfig,
+    policy: Policy,
+    episodes: int,
+    seed: int,
+    batch_size: int,
+    workers: int,
+    emit: Callable[[int, dict[str, float], int], None],
+) -> None:
+    """`play_episodes` over `workers` spawned processes, episodes dealt round-robin."""
+    # Spawned, not forked: a fork of a process that has run torch or imported Ray is not safe.
+    ctx = multiprocessing.get_context("spawn")
+    results = ctx.Queue()
+    procs = [
+        ctx.Process(
+            target=_worker,
+            args=(config, policy, list(range(w, episodes, workers)), seed, batch_size, results),
+            daemon=True,
+        )
+        for w in range(min(workers, episodes))
+    ]
+    for p in procs:
+        p.start()
+    try:
+        done = 0
+        while done < len(procs):
+            try:
+                msg = results.get(timeout=1.0)
+            except queue.Empty:
+                dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise RuntimeError(
+                        f"evaluate: a worker process died (exit code {dead[0]})"
+                    ) from None
+                continue
+            if msg[0] == "episode":
+                emit(*msg[1:])
+            elif msg[0] == "done":
+                done += 1
+            elif msg[2]:
+                raise ConfigError(msg[1])
+            else:
+                raise RuntimeError(f"evaluate: a worker failed:\n{msg[1]}")
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
 
 
 def evaluate(
@@ -102,18 +303,57 @@ def evaluate(
     policy: Policy,
     episodes: int = 100,
     seed: int = 0,
+    batch_size: int = 16,
+    workers: int = 1,
+    on_episode: EpisodeCallback | None = None,
 ) -> EvaluationReport:
-    """Evaluates `policy` for `episodes` episodes with seeds `seed, seed + 1, ...`."""
-    import time
+    """Evaluates `policy` for `episodes` episodes with world seeds `seed, seed + 1, ...`.
 
-    world = GridWorld(env_config)
-    report = EvaluationReport()
+    Args:
+        env_config: the world's settings.
+        policy: a `Policy`; a `BatchPolicy` acts for all worlds of a batch in one call.
+        episodes: number of episodes.
+        seed: episode `k` uses seed `seed + k`.
+        batch_size: worlds stepped side by side (per worker).
+        workers: processes to spread the episodes over; the policy is pickled to each.
+        on_episode: called in this process as each episode ends (in the order they end).
+
+    Returns:
+        The report, episodes in episode order. The per-episode results are the same for every
+        `batch_size` and `workers`.
+    """
+    for name, value, low in (("episodes", episodes, 0), ("batch_size", batch_size, 1)):
+        if value < low:
+            raise ConfigError(f"evaluate: {name} must be >= {low}, got {value}")
+    if workers < 1:
+        raise ConfigError(f"evaluate: workers must be >= 1, got {workers}")
+    if seed < 0:
+        raise ConfigError(f"evaluate: seed must be >= 0, got {seed}")
+    config = make_env_config(env_config)
+    check = getattr(policy, "check", None)
+    if check is not None and episodes:
+        # A policy that cannot act in this world says so now, before any worker starts.
+        world = GridWorld(config)
+        world.reset(seed=seed)
+        check(world)
+
+    found: dict[int, tuple[dict[str, float], int]] = {}
+
+    def emit(k: int, metrics: dict[str, float], agent_steps: int) -> None:
+        found[k] = (metrics, agent_steps)
+        if on_episode is not None:
+            on_episode(k, metrics)
+
     start = time.perf_counter()
+    if workers == 1 or episodes <= 1:
+        play_episodes(config, policy, range(episodes), seed, batch_size, emit)
+    else:
+        _play_in_workers(config, policy, episodes, seed, batch_size, workers, emit)
+    report = EvaluationReport(seconds=time.perf_counter() - start)
     for k in range(episodes):
-        metrics, steps = run_episode(world, policy, seed + k)
+        metrics, agent_steps = found[k]
         report.episodes.append(metrics)
-        report.agent_steps += steps
-    report.seconds = time.perf_counter() - start
+        report.agent_steps += agent_steps
     return report
 
 

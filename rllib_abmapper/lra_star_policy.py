@@ -15,10 +15,14 @@ fail and pay the collision penalty, as the environment's rules say.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import settle_by_priority
+from rllib_abmapper.evaluation import episode_generators
 
 _BACKTRACK_COST = 0.5
 
@@ -64,15 +68,37 @@ class LRAStarPolicy:
         self._blocked: np.ndarray | None = None
 
     def act(self, world: GridWorld) -> np.ndarray:
-        """`(N,)` int64 actions for the world's current state."""
+        """`(N,)` int64 actions for the world's current state (the policy's own generator)."""
+        n = world.num_agents
+        if self._blocked is None or self._blocked.shape != (n,) or world.t == 0:
+            self._blocked = np.zeros(n, dtype=np.int64)
+        choice, self._blocked = self._choose(world, self.rng, self._blocked)
+        return choice
+
+    def episode_state(self, seed: int) -> _EpisodeState:
+        """The episode's generator and stay counters (`evaluation.BatchPolicy`)."""
+        return _EpisodeState(episode_generators(seed, 1)[0])
+
+    def act_batch(self, worlds: Sequence[GridWorld], states: Sequence[_EpisodeState]) -> np.ndarray:
+        """`(B, N)` actions, world `b` with the generator and counters of `states[b]`."""
+        out = []
+        for world, state in zip(worlds, states, strict=True):
+            if state.blocked is None:
+                state.blocked = np.zeros(world.num_agents, dtype=np.int64)
+            choice, state.blocked = self._choose(world, state.rng, state.blocked)
+            out.append(choice)
+        return np.stack(out)
+
+    def _choose(
+        self, world: GridWorld, rng: np.random.Generator, blocked: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """`(N,)` actions and the updated `(N,)` stay counters (`blocked_steps="own"`)."""
         gm = world.grid_map
         n = world.num_agents
         pos = world.hist[0]
         active = world.active
         if self.blocked_steps == "world":
-            self._blocked = world.waiting
-        elif self._blocked is None or self._blocked.shape != (n,) or world.t == 0:
-            self._blocked = np.zeros(n, dtype=np.int64)
+            blocked = world.waiting
 
         occupied = np.zeros(gm.num_cells, dtype=bool)
         blocking = active | (world.config.finished_agents == "block")
@@ -91,8 +117,8 @@ class LRAStarPolicy:
         safe = np.where(valid, cand, pos[:, None])
         valid[:, 1:] &= ~occupied[safe[:, 1:]]
         dist = world.routes.distance(safe).astype(np.float64)
-        noise_width = np.minimum(self.agitation * self._blocked, self.max_agitation)
-        score = dist + noise_width[:, None] * self.rng.random(cand.shape)
+        noise_width = np.minimum(self.agitation * blocked, self.max_agitation)
+        score = dist + noise_width[:, None] * rng.random(cand.shape)
         score += _BACKTRACK_COST * (cand == world.hist[1][:, None])
         # Staying is the fallback, never preferred to an equally good free move.
         score[:, 0] += 0.25
@@ -103,9 +129,17 @@ class LRAStarPolicy:
         target = np.where(active, target, pos)
 
         if self.yield_to_priority:
-            moving = settle_by_priority(pos, target, choice != 0, self.rng.random(n), gm)
+            moving = settle_by_priority(pos, target, choice != 0, rng.random(n), gm)
             choice = np.where(moving, choice, 0)
 
         if self.blocked_steps == "own":
-            self._blocked = np.where(choice != 0, 0, self._blocked + 1)
-        return choice.astype(np.int64)
+            blocked = np.where(choice != 0, 0, blocked + 1)
+        return choice.astype(np.int64), blocked
+
+
+@dataclass
+class _EpisodeState:
+    """LRA*'s state in one episode: its generator and the steps each agent chose to stay."""
+
+    rng: np.random.Generator
+    blocked: np.ndarray | None = None
