@@ -64,9 +64,9 @@ def test_cli_evaluate_writes_json(tmp_path, capsys):
     rc = main(["evaluate", "--scenario", "tiny", "--episodes", "3", "--json", str(out)])
     assert rc == 0
     assert "success_rate" in capsys.readouterr().out
-    data = json.loads(out.read_text())
-    assert len(data["episodes"]) == 3
-    assert set(data["summary"]) >= {"success_rate", "collision_rate", "extra_time"}
+    lines = [json.loads(line) for line in out.read_text().splitlines()]  # JSON lines
+    assert [r["episode"] for r in lines if "episode" in r] == [0, 1, 2]
+    assert set(lines[-1]["summary"]) >= {"success_rate", "collision_rate", "extra_time"}
 
 
 def test_cli_render_writes_gif(tmp_path):
