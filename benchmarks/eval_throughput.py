@@ -1,0 +1,104 @@
+"""Evaluation rate of a learned policy: the one-world loop against batched evaluation.
+
+    python benchmarks/eval_throughput.py crowded_1=CKPT1 crowded_3=CKPT3 [--episodes 8]
+        [--repeats 3] [--batch-sizes 16 32] [--workers 1] [--greedy]
+
+Per scenario, in one process and alternating on the same episodes (seeds 0, 1, ...):
+
+* `one-world`: the loop `evaluate` ran before batching: one world, `policy.act(world)` per step,
+  one module forward of one env step;
+* `batched B`: `evaluate(..., batch_size=B, workers=W)`, one forward per step for B worlds;
+* `env only B`: the same batched loop with uniformly random actions, the rate of stepping the
+  worlds alone (what a world axis in the env core could speed up; the rest is the policy).
+
+Reports agent-steps (active agents x env steps) per wall second and per CPU second of this
+process (what the loop costs whatever else runs on the machine; not for `--workers` > 1), the
+median over `--repeats`, the ratio to the one-world loop's median, and the load average before
+and after each scenario. Any checkpoint of
+`abmapper train` for the scenario's team size works (the rate does not depend on its quality).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import time
+
+import torch
+
+from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.evaluation import RandomPolicy, evaluate
+
+
+def one_world_rate(
+    env_config: dict, policy: CheckpointPolicy, episodes: int
+) -> tuple[float, float]:
+    """Agent-steps per wall second and per CPU second of the pre-batching loop."""
+    world = GridWorld(env_config)
+    steps = 0
+    start, cpu = time.perf_counter(), time.process_time()
+    for k in range(episodes):
+        world.reset(seed=k)
+        while not world.episode_over:
+            steps += int(world.active.sum())
+            world.step(policy.act(world))
+    return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
+
+
+def batched_rate(
+    env_config: dict, policy, episodes: int, batch: int, workers: int
+) -> tuple[float, float]:
+    """Agent-steps per wall and per CPU second of `evaluate` (CPU: this process only)."""
+    cpu = time.process_time()
+    report = evaluate(env_config, policy, episodes, 0, batch_size=batch, workers=workers)
+    cpu_rate = report.agent_steps / (time.process_time() - cpu) if workers == 1 else math.nan
+    return report.agent_steps / report.seconds, cpu_rate
+
+
+def load() -> str:
+    return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoints", nargs="+", metavar="SCENARIO=CHECKPOINT")
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per timing")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 32])
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--greedy", action="store_true", help="greedy actions (default sampled)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    for item in args.checkpoints:
+        scenario, _, path = item.partition("=")
+        env_config = {"scenario": scenario}
+        policy = CheckpointPolicy(path, greedy=args.greedy)
+        print(f"{scenario}: {path} ({'greedy' if args.greedy else 'sampled'}), {load()}")
+        one_world_rate(env_config, policy, 1)  # warm-up: module, distance fields, allocator
+        rates: dict[str, list[tuple[float, float]]] = {"one-world": []}
+        for _ in range(args.repeats):
+            rates["one-world"].append(one_world_rate(env_config, policy, args.episodes))
+            for b in args.batch_sizes:
+                name = f"batched {b}" + (f" x {args.workers} workers" if args.workers > 1 else "")
+                rate = batched_rate(env_config, policy, args.episodes, b, args.workers)
+                rates.setdefault(name, []).append(rate)
+                env_rate = batched_rate(env_config, RandomPolicy(), args.episodes, b, 1)
+                rates.setdefault(f"env only {b}", []).append(env_rate)
+        base = [statistics.median(r[i] for r in rates["one-world"]) for i in (0, 1)]
+        print(
+            f"  {'':<26}{'per wall s':>12}{'ratio':>7}{'per CPU s':>12}{'ratio':>7}   wall s each"
+        )
+        for name, values in rates.items():
+            wall, cpu = (statistics.median(r[i] for r in values) for i in (0, 1))
+            print(
+                f"  {name:<26}{wall:>12,.0f}{wall / base[0]:>7.2f}{cpu:>12,.0f}"
+                f"{cpu / base[1]:>7.2f}   ({', '.join(f'{r[0]:,.0f}' for r in values)})"
+            )
+        print(f"  after: {load()}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
