@@ -125,7 +125,11 @@ class CheckpointPolicy:
     def _logits(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
         """`(B, N, A)` float32 logits of the worlds' last observations, `(B, N)` bool alive."""
         obs = [team_observation(w, *w.last_observation) for w in worlds]
-        batch = {k: torch.from_numpy(np.stack([o[k] for o in obs])) for k in obs[0]}
+        # The worlds' grids are channels-last in memory; an MLP encoder flattens `(C, V, V)`
+        # rows, so the batch is laid out that way here, where numpy's copy is 2-3x faster than
+        # the strided copy torch's flatten would make (measured on crowded III).
+        channels_last = getattr(self.module.actor_encoder, "channels_last", True)
+        batch = {k: torch.from_numpy(_stack([o[k] for o in obs], channels_last)) for k in obs[0]}
         with torch.no_grad():
             logits = self.module.actor_logits(batch).numpy()
         return logits, batch["alive"].numpy() > 0.5
@@ -176,6 +180,14 @@ class CheckpointPolicy:
         self.module.eval()
         self.generator = torch.Generator()
         self.generator.set_state(torch.from_numpy(generator_state))
+
+
+def _stack(arrays: list[np.ndarray], keep_layout: bool) -> np.ndarray:
+    """`arrays` stacked on a new leading axis, in their memory layout or C-contiguous."""
+    if keep_layout:
+        return np.stack(arrays)
+    out = np.empty((len(arrays), *arrays[0].shape), dtype=arrays[0].dtype)
+    return np.stack(arrays, out=out)
 
 
 #: Relative margin under which a decision made from a batched forward is made again from the

@@ -191,7 +191,7 @@ def test_checkpoint_policy_yielding_only_stops_conflicting_movers(tiny_checkpoin
     world = GridWorld({"scenario": "tiny"})
     neighbours = world.grid_map.neighbours(world.config.connectivity)
     stopped = 0
-    for episode in range(6):
+    for episode in range(30):
         world.reset(seed=episode)
         while not world.episode_over:
             wanted, actions = plain.act(world), yielding.act(world)
