@@ -165,11 +165,7 @@ class ObservationBuilder:
         np.maximum.at(self._flat, targets, values)
 
         rows, cols = self._rows[here], self._cols[here]
-        # (N, C, V, V), a copy. Fancy indexing keeps the layers' channels-last memory order;
-        # C order costs one fast numpy copy here and spares a slower strided copy in every
-        # forward and backward of an MLP encoder over a batch of these (1.7x on one encoder,
-        # docs/results.md).
-        grid = np.ascontiguousarray(self._windows[rows, cols])
+        grid = self._windows[rows, cols]  # (N, C, V, V), a copy
         idx = np.arange(n)
         self._remove_own_trail(grid, agent_hist, active, obstacle_hist, idx, lags)
         if ref:
