@@ -128,7 +128,9 @@ class CheckpointPolicy:
         # The worlds' grids are channels-last in memory; an MLP encoder flattens `(C, V, V)`
         # rows, so the batch is laid out that way here, where numpy's copy is 2-3x faster than
         # the strided copy torch's flatten would make (measured on crowded III).
-        channels_last = getattr(self.module.actor_encoder, "channels_last", True)
+        # (Mapper's modules have no `actor_encoder`: any layout gives the same values.)
+        encoder = getattr(self.module, "actor_encoder", None)
+        channels_last = bool(getattr(encoder, "channels_last", False))
         batch = {k: torch.from_numpy(_stack([o[k] for o in obs], channels_last)) for k in obs[0]}
         with torch.no_grad():
             logits = self.module.actor_logits(batch).numpy()
