@@ -5,8 +5,8 @@
 
 Per scenario, in one process and alternating on the same episodes (seeds 0, 1, ...):
 
-* `one-world`: the loop `evaluate` ran before batching: one world, `policy.act(world)` per step,
-  one module forward of one env step;
+* `one-world`: the loop `evaluate` ran before batching: one world, one module forward of one env
+  step per step, as `CheckpointPolicy.act` made it then (`pre_batching_act`);
 * `batched B`: `evaluate(..., batch_size=B, workers=W)`, one forward per step for B worlds;
 * `env only B`: the same batched loop with uniformly random actions, the rate of stepping the
   worlds alone (what a world axis in the env core could speed up; the rest is the policy).
@@ -26,11 +26,25 @@ import os
 import statistics
 import time
 
+import numpy as np
 import torch
 
 from rllib_abmapper.checkpoint_policy import CheckpointPolicy
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
+from rllib_abmapper.multi_agent_envs import team_observation
+
+
+def pre_batching_act(policy: CheckpointPolicy, world: GridWorld) -> np.ndarray:
+    """`CheckpointPolicy.act` as it was before batching (the baseline), without yielding."""
+    grid, vector = world.last_observation
+    obs = {k: torch.from_numpy(v)[None] for k, v in team_observation(world, grid, vector).items()}
+    with torch.no_grad():
+        logits = policy.module.actor_logits(obs)[0]
+    if policy.greedy:
+        return logits.argmax(-1).numpy()
+    probs = torch.softmax(logits, dim=-1)
+    return torch.multinomial(probs, 1, generator=policy.generator)[:, 0].numpy()
 
 
 def one_world_rate(
@@ -44,7 +58,7 @@ def one_world_rate(
         world.reset(seed=k)
         while not world.episode_over:
             steps += int(world.active.sum())
-            world.step(policy.act(world))
+            world.step(pre_batching_act(policy, world))
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
 
 
