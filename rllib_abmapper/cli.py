@@ -49,19 +49,50 @@ def _make_policy(args: argparse.Namespace) -> Any:
     return RandomPolicy(seed=seed)
 
 
-def _key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
-    """`KEY=VALUE` arguments as a dict, each value parsed as YAML (`3`, `true`, `[1, 2]`)."""
+def _key_values(items: list[str] | None, flag: str, nested: bool = False) -> dict[str, Any]:
+    """`KEY=VALUE` arguments as a dict, each value parsed as YAML (`3`, `true`, `[1, 2]`).
+
+    Args:
+        items: the arguments, in command-line order (a later one wins).
+        flag: the option's name, for messages.
+        nested: dotted keys become nested dicts (`rewards.scale=0.1` gives
+            `{"rewards": {"scale": 0.1}}`, merged with `rewards={move: -0.1}`); otherwise the
+            dotted key is kept as one key (`compare --config` sets it in the tuned config).
+
+    Raises:
+        ConfigError: an item is not `KEY=VALUE`, a key part is empty, a value is not YAML, or a
+            dotted key goes through a value that is not a mapping.
+    """
     out: dict[str, Any] = {}
     for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not all(p.strip() for p in key.split(".")):
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE (KEY may be dotted: a.b=1)")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            problem = str(err).splitlines()[0]
+            raise ConfigError(f"{flag} {item!r}: the value is not YAML ({problem})") from None
+        if not nested:
+            out[key] = value
+            continue
+        *parents, last = [p.strip() for p in key.split(".")]
+        node = out
+        for i, part in enumerate(parents):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                where = ".".join(parents[: i + 1])
+                raise ConfigError(f"{flag} {item!r}: {where} is {child!r}, not a mapping")
+            node = child
+        if isinstance(value, dict) and isinstance(node.get(last), dict):
+            value = {**node[last], **value}
+        node[last] = value
     return out
 
 
 def _env_config(args: argparse.Namespace) -> dict[str, Any]:
-    raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set")}
+    raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set", True)}
     make_env_config(raw)  # fail here, with the field named, before any episode
     return raw
 
@@ -173,7 +204,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.address and args.num_cpus is not None:
         raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
     runtime_env = parse_runtime_env(args.runtime_env)
-    experiments = tuned_yaml.load_experiments(args.file)
+    experiments = tuned_yaml.load_experiments(args.file, allow_modules=args.allow_module or ())
     if args.experiment:
         names = [e.name for e in experiments]
         experiments = [e for e in experiments if e.name == args.experiment]
@@ -354,6 +385,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("file", help="the tuned YAML")
     tr.add_argument("--experiment", help="run only this experiment of the file")
+    tr.add_argument(
+        "--allow-module",
+        action="append",
+        metavar="MOD",
+        help="let the YAML name classes (type: MOD.Class, callbacks, MOD:EnvId) from module "
+        "MOD too; without it only rllib_abmapper.* and ray.* are imported. Importing runs "
+        "the module's code: allow only modules you trust",
+    )
     tr.add_argument(
         "--address", help="join this Ray cluster (auto or HOST:PORT) instead of starting one"
     )

@@ -306,10 +306,21 @@ def _hint(name: str, allowed: Sequence[str]) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+#: Up to this many allowed names are listed in full; longer lists show the closest few.
+_LIST_ALL_UP_TO = 30
+
+
 def _unknown(where: str, key: str, allowed: Sequence[str], what: str = "key") -> str:
+    if len(allowed) <= _LIST_ALL_UP_TO:
+        return (
+            f"{where}: unknown {what} {key!r}{_hint(key, allowed)} "
+            f"Allowed: {', '.join(sorted(allowed))}"
+        )
+    # RLlib's config has about 250 keys: a line of all of them hides the few that matter.
+    close = difflib.get_close_matches(key, list(allowed), n=5, cutoff=0.4)
     return (
         f"{where}: unknown {what} {key!r}{_hint(key, allowed)} "
-        f"Allowed: {', '.join(sorted(allowed))}"
+        f"Closest of the {len(allowed)} allowed: {', '.join(close) if close else 'none'}"
     )
 
 
@@ -519,14 +530,68 @@ def _candidates(value: Any) -> list[Any]:
     return [value]
 
 
-def _import_object(dotted: str) -> Any:
-    """Imports `pkg.module.Name` or `pkg.module:Name`."""
+def _split_path(dotted: str) -> tuple[str, str]:
+    """`pkg.module.Name` or `pkg.module:Name` as `(module, name)`."""
     module, sep, name = dotted.partition(":")
     if not sep:
         module, _, name = dotted.rpartition(".")
+    return module, name
+
+
+def _import_object(dotted: str) -> Any:
+    """Imports `pkg.module.Name` or `pkg.module:Name`."""
+    module, name = _split_path(dotted)
     if not module or not name:
         raise ImportError(f"{dotted!r} is not a 'pkg.module.Name' path")
     return getattr(importlib.import_module(module), name)
+
+
+#: Packages a tuned YAML may name classes (and gymnasium env modules) from; others need
+#: `abmapper train --allow-module MOD`. Importing a module runs its code, and a class spec is
+#: instantiated with arguments from the file, so a YAML naming `subprocess.Popen` would run
+#: a command: a data file must not run code its reader did not allow.
+ALLOWED_MODULES = ("rllib_abmapper", "ray")
+
+#: `config` keys (at any depth outside `env_config`) whose string value RLlib imports as a class
+#: path (`update_from_dict`, `deserialize_type`); any `type:` of a mapping is one too.
+_CLASS_PATH_KEYS = ("callbacks", "callbacks_class", "sample_collector", "custom_model")
+
+
+def _module_allowed(module: str, allowed: Sequence[str]) -> bool:
+    return any(module == m or module.startswith(f"{m}.") for m in allowed)
+
+
+def _check_import_allowed(dotted: str, path: str, allowed: Sequence[str], errors: list[str]):
+    """Whether the class path `dotted` (at `path`) may be imported; adds the error if not."""
+    module, _ = _split_path(dotted)
+    if _module_allowed(module, allowed):
+        return True
+    top = module.split(".")[0] or dotted
+    errors.append(
+        f"{path}: {dotted!r} is outside the modules a tuned YAML may import from "
+        f"({', '.join(m + '.*' for m in allowed)}); if you trust it, rerun with "
+        f"--allow-module {top}"
+    )
+    return False
+
+
+def _class_paths(value: Any, path: str) -> Iterator[tuple[str, str]]:
+    """`(path, dotted)` of every class path in a `config` value: `type:` strings anywhere, and
+    the strings of `_CLASS_PATH_KEYS`; `env_config` is the env's data and is not searched."""
+    if isinstance(value, Mapping):
+        for key, sub in value.items():
+            where = f"{path}.{key}"
+            if key == "env_config":
+                continue
+            if isinstance(sub, str) and (key == "type" or key in _CLASS_PATH_KEYS):
+                yield where, sub
+            elif key in _CLASS_PATH_KEYS and isinstance(sub, list):
+                yield from ((f"{where}[{i}]", s) for i, s in enumerate(sub) if isinstance(s, str))
+            else:
+                yield from _class_paths(sub, where)
+    elif isinstance(value, list):
+        for i, sub in enumerate(value):
+            yield from _class_paths(sub, f"{path}[{i}]")
 
 
 # --------------------------------------------------------------------------- trainable + schema
@@ -694,9 +759,22 @@ def _check_stop(raw: Any, where: str, errors: list[str]) -> dict[str, float]:
         if not _is_number(value):
             errors.append(f"{where}.{key}: expected a number, got {value!r}")
             continue
+        problem = _stop_problem(key, value)
+        if problem:
+            errors.append(f"{where}.{key}: {problem}")
+            continue
         _check_result_key(key, f"{where}.{key}", errors)
         stop[key] = value
     return stop
+
+
+def _stop_problem(key: str, value: Any) -> str | None:
+    """What is wrong with a stop threshold: a counter or clock (`training_iteration`, `*_lifetime`,
+    `time_total_s`) must be above 0, else the run stops after its first iteration."""
+    counter = key in _RESULT_KEYS or key.endswith("_lifetime")
+    if counter and not (_is_number(value) and math.isfinite(value) and value > 0):
+        return f"expected a number > 0 (a count or seconds), got {value!r}"
+    return None
 
 
 def _check_checkpoint(raw: Any, where: str, errors: list[str]) -> dict[str, Any]:
@@ -797,6 +875,67 @@ def _number_above(low: float, inclusive: bool = False) -> _Option:
 
 
 _FLAG = _Option(lambda v: isinstance(v, bool), "true or false")
+
+
+def _number_in(low: float, high: float) -> _Option:
+    return _Option(
+        lambda v: _is_number(v) and low <= v <= high, f"a number in [{low:g}, {high:g}]"
+    )
+
+
+def _or(option: _Option, *values: Any) -> _Option:
+    return _Option(
+        lambda v: any(v is x or v == x for x in values) or option.ok(v),
+        f"{option.expected} or {' or '.join(map(repr, values))}".replace("None", "null"),
+    )
+
+
+def _number_or_schedule(option: _Option) -> _Option:
+    # A learning rate may be a schedule, `[[timestep, value], ...]` (RLlib checks those).
+    return _Option(lambda v: isinstance(v, list) or option.ok(v), option.expected)
+
+
+#: Ranges of the RLlib `config` keys where a wrong value would not fail before a trial (or
+#: would not fail at all: `gamma: 1.5` trains, on returns that grow without bound). Checked on
+#: every candidate of a search space, and on the command-line overrides (`with_overrides`).
+CONFIG_RANGES: dict[str, _Option] = {
+    "gamma": _number_in(0, 1),
+    "lambda": _number_in(0, 1),
+    "lr": _number_or_schedule(_number_above(0)),
+    "num_env_runners": _int_at_least(0),
+    "num_envs_per_env_runner": _int_at_least(1),
+    "num_learners": _int_at_least(0),
+    "num_cpus_per_env_runner": _number_above(0),
+    "num_gpus_per_learner": _number_above(0, inclusive=True),
+    "train_batch_size": _int_at_least(1),
+    "train_batch_size_per_learner": _or(_int_at_least(1), None),
+    "minibatch_size": _or(_int_at_least(1), None),
+    "num_epochs": _int_at_least(1),
+    "rollout_fragment_length": _or(_int_at_least(1), "auto"),
+    "clip_param": _number_above(0),
+    "vf_clip_param": _number_above(0),
+    "entropy_coeff": _number_or_schedule(_number_above(0, inclusive=True)),
+    "vf_loss_coeff": _number_above(0, inclusive=True),
+    "kl_coeff": _number_above(0, inclusive=True),
+    "kl_target": _number_above(0),
+    "grad_clip": _or(_number_above(0), None),
+    "seed": _or(_int_at_least(0), None),
+    "evaluation_interval": _or(_int_at_least(1), None, 0),
+    "evaluation_duration": _or(_int_at_least(1), "auto"),
+    "max_num_env_runner_restarts": _int_at_least(0),
+}
+
+
+def _check_ranges(config: Mapping[str, Any], where: str, errors: list[str]) -> None:
+    """`CONFIG_RANGES` on every candidate value of `config` (canonical key names)."""
+    for key, value in config.items():
+        option = CONFIG_RANGES.get(key)
+        if option is None:
+            continue
+        for candidate in _candidates(value):
+            if not option.ok(candidate):
+                errors.append(f"{where}.{key}: expected {option.expected}, got {candidate!r}")
+                break
 _TIME_ATTR = _Option(
     lambda v: isinstance(v, str) and bool(v),
     "a result key that grows, e.g. training_iteration or time_total_s",
@@ -1005,7 +1144,7 @@ def _check_value_types(config: Mapping[str, Any], schema: _Schema, where: str, e
                 break
 
 
-def _check_class_spec(value: Any, path: str, errors: list[str]) -> Any:
+def _check_class_spec(value: Any, path: str, errors: list[str], allowed: Sequence[str]) -> Any:
     """`{type: pkg.module.Class, **kwargs}` (or the bare path string) of a callable class."""
     if isinstance(value, str):
         value = {"type": value}
@@ -1016,6 +1155,8 @@ def _check_class_spec(value: Any, path: str, errors: list[str]) -> Any:
             "{type: rllib_abmapper.tuned_yaml.MapAllAgentsTo, module_id: shared}"
         )
         return value
+    if not _module_allowed(_split_path(value["type"])[0], allowed):
+        return dict(value)  # refused by `_check_imports`, never imported
     try:
         obj = _import_object(value["type"])
     except (ImportError, AttributeError) as err:
@@ -1030,7 +1171,7 @@ def _check_class_spec(value: Any, path: str, errors: list[str]) -> Any:
 
 
 def _check_multi_agent(
-    config: dict[str, Any], schema: _Schema, where: str, errors: list[str]
+    config: dict[str, Any], schema: _Schema, where: str, errors: list[str], allowed: Sequence[str]
 ) -> None:
     from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 
@@ -1042,7 +1183,7 @@ def _check_multi_agent(
             errors.append(f"{where}.policies: expected a non-empty list of module ids, got {pol!r}")
     if "policy_mapping_fn" in config:
         config["policy_mapping_fn"] = _check_class_spec(
-            config["policy_mapping_fn"], f"{where}.policy_mapping_fn", errors
+            config["policy_mapping_fn"], f"{where}.policy_mapping_fn", errors, allowed
         )
     if "observation_fn" in config:
         errors.append(f"{where}.observation_fn: a Python callable; set it in a config class")
@@ -1122,8 +1263,11 @@ def _env_is_multi_agent(env: str) -> bool:
     return env in ENV_NAMES.values()
 
 
-def _check_env(env: str, where: str, errors: list[str]) -> None:
-    if env in ENV_NAMES.values() or ":" in env:  # ours, or gymnasium's "module:EnvId"
+def _check_env(env: str, where: str, errors: list[str], allowed: Sequence[str]) -> None:
+    if env in ENV_NAMES.values():
+        return
+    if ":" in env:  # gymnasium's "module:EnvId" imports the module
+        _check_import_allowed(env, where, allowed, errors)
         return
     import gymnasium
     from ray.tune.registry import ENV_CREATOR, _global_registry
@@ -1146,7 +1290,39 @@ def _check_env(env: str, where: str, errors: list[str]) -> None:
     )
 
 
+def resolve_map_files(value: Any, base_dir: str) -> Any:
+    """`value` (an `env_config`, search spaces and all) with every relative `map_file` made
+    absolute against `base_dir`: trials run in folders of their own, so they get the absolute
+    path. `~` is expanded; other values are unchanged."""
+
+    def resolve(path: Any) -> Any:
+        if not isinstance(path, str) or not path:
+            return path
+        return os.path.normpath(os.path.join(base_dir, os.path.expanduser(path)))
+
+    if isinstance(value, Mapping):
+        out = {}
+        for key, sub in value.items():
+            if key == "map_file" and _is_search_space(sub):
+                kind, args = next(iter(sub.items()))
+                sub = {kind: [resolve(a) for a in args] if isinstance(args, list) else args}
+            elif key == "map_file":
+                sub = resolve(sub)
+            else:
+                sub = resolve_map_files(sub, base_dir)
+            out[key] = sub
+        return out
+    if isinstance(value, list):
+        return [resolve_map_files(v, base_dir) for v in value]
+    return value
+
+
 def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
+    """Builds one world per candidate env config (every grid-search and choice value), so a
+    missing or malformed map, more agents than free cells or unreachable fixed tasks fail here,
+    before Ray starts, and not in a trial."""
+    from rllib_abmapper.env.grid_world import GridWorld
+
     if not all(_valid_search_space(spec) for _, spec in _search_leaves(env_config)):
         return  # the malformed search space is reported on its own
     seen: set[str] = set()
@@ -1155,7 +1331,7 @@ def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
             msg = f"{where}{label}: expected a mapping, got {concrete!r}"
         else:
             try:
-                make_env_config(concrete)
+                GridWorld(concrete)
                 continue
             except ConfigError as err:
                 msg = f"{where}{label}: {err}"
@@ -1164,7 +1340,13 @@ def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
             errors.append(msg)
 
 
-def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | None, list[str]]:
+def _check_experiment(
+    name: Any,
+    spec: Any,
+    source: str,
+    allowed: Sequence[str] = ALLOWED_MODULES,
+    base_dir: str = ".",
+) -> tuple[Experiment | None, list[str]]:
     where = f"{source}: experiment {name!r}"
     errors: list[str] = []
     if not isinstance(name, str):
@@ -1208,6 +1390,9 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
         raw_config = {}
     raw_config = _coerce_tree(raw_config)
     cwhere = f"{where}: config"
+    # Before anything below imports a class the file names (and RLlib instantiates it).
+    for path, dotted in _class_paths(raw_config, cwhere):
+        _check_import_allowed(dotted, path, allowed, errors)
     if schema is None:  # a plain Tune trainable: no RLlib schema to check against
         config = dict(raw_config)
     else:
@@ -1226,13 +1411,16 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
                         flat[key] = value
         config = _canonical_keys(flat, schema, cwhere, errors)
         _check_value_types(config, schema, cwhere, errors)
-        _check_multi_agent(config, schema, cwhere, errors)
+        _check_ranges(config, cwhere, errors)
+        _check_multi_agent(config, schema, cwhere, errors, allowed)
         _check_model_config(config, schema, cwhere, errors)
         if "evaluation_config" in config and isinstance(config["evaluation_config"], Mapping):
             config["evaluation_config"] = _canonical_keys(
                 config["evaluation_config"], schema, f"{cwhere}.evaluation_config", errors
             )
-        if isinstance(config.get("callbacks"), str):
+        if isinstance(config.get("callbacks"), str) and _module_allowed(
+            _split_path(config["callbacks"])[0], allowed
+        ):
             try:
                 _import_object(config["callbacks"])
             except (ImportError, AttributeError) as err:
@@ -1249,8 +1437,10 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
             errors.append(f"{where}: env: expected an env name, got {env!r}")
             env = None
         else:
-            _check_env(env, f"{where}: env", errors)
+            _check_env(env, f"{where}: env", errors, allowed)
     if env is not None and _env_is_multi_agent(env):
+        if "env_config" in config:
+            config["env_config"] = resolve_map_files(config["env_config"], base_dir)
         _check_env_config(config.get("env_config"), f"{cwhere}.env_config", errors)
         if schema is not None and "policies" not in config:
             policies = getattr(schema.default_config, "policies", None) or {}
@@ -1275,12 +1465,24 @@ def _check_experiment(name: Any, spec: Any, source: str) -> tuple[Experiment | N
     return exp, errors
 
 
-def parse_experiments(data: Any, source: str = "<yaml>") -> list[Experiment]:
+def parse_experiments(
+    data: Any,
+    source: str = "<yaml>",
+    allow_modules: Sequence[str] = (),
+    base_dir: str | os.PathLike[str] | None = None,
+) -> list[Experiment]:
     """Checks already-loaded YAML data (`{name: {run:, env:, ...}}`) and returns its experiments.
+
+    Class paths (`type:` of `policy_mapping_fn` and the like, `callbacks`, a gymnasium
+    `module:EnvId`) must come from `ALLOWED_MODULES` or `allow_modules`; any other is refused
+    before it is imported.
 
     Args:
         data: what `yaml.safe_load` returned.
         source: the file name, for messages.
+        allow_modules: further top-level modules the file may name classes from.
+        base_dir: the folder a relative `env_config.map_file` is resolved against (default:
+            the working directory); the experiments hold absolute paths.
 
     Returns:
         The experiments, in file order.
@@ -1295,8 +1497,10 @@ def parse_experiments(data: Any, source: str = "<yaml>") -> list[Experiment]:
         )
     experiments: list[Experiment] = []
     errors: list[str] = []
+    allowed = (*ALLOWED_MODULES, *allow_modules)
+    base = os.path.abspath(base_dir if base_dir is not None else os.getcwd())
     for name, spec in data.items():
-        exp, errs = _check_experiment(name, spec, source)
+        exp, errs = _check_experiment(name, spec, source, allowed, base)
         errors += errs
         if exp is not None:
             experiments.append(exp)
@@ -1305,11 +1509,17 @@ def parse_experiments(data: Any, source: str = "<yaml>") -> list[Experiment]:
     return experiments
 
 
-def load_experiments(path: str | os.PathLike[str]) -> list[Experiment]:
+def load_experiments(
+    path: str | os.PathLike[str], allow_modules: Sequence[str] = ()
+) -> list[Experiment]:
     """Reads and checks a tuned YAML (with `yaml.safe_load` only).
+
+    A relative `env_config.map_file` is resolved against the YAML's folder, and the
+    experiment holds the absolute path (trials run in folders of their own).
 
     Args:
         path: the YAML file.
+        allow_modules: further top-level modules its class paths may name (`--allow-module`).
 
     Returns:
         Its experiments, in file order.
@@ -1327,7 +1537,7 @@ def load_experiments(path: str | os.PathLike[str]) -> list[Experiment]:
         raise ConfigError(f"{source}: cannot read: {err.strerror}") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{source}: not valid YAML: {err}") from None
-    return parse_experiments(data, source)
+    return parse_experiments(data, source, allow_modules, os.path.dirname(os.path.abspath(source)))
 
 
 def with_overrides(
@@ -1352,15 +1562,28 @@ def with_overrides(
     """
     config = dict(exp.config)
     stop = dict(exp.stop)
+    problems = []
     if num_env_runners is not None:
         config["num_env_runners"] = num_env_runners
-    if stop_iters is not None:
-        stop["training_iteration"] = stop_iters
-    if stop_timesteps is not None:
-        stop["num_env_steps_sampled_lifetime"] = stop_timesteps
+        if not CONFIG_RANGES["num_env_runners"].ok(num_env_runners):
+            problems.append(
+                f"--num-env-runners: expected {CONFIG_RANGES['num_env_runners'].expected}, "
+                f"got {num_env_runners!r}"
+            )
+    for flag, key, value in (
+        ("--stop-iters", "training_iteration", stop_iters),
+        ("--stop-timesteps", "num_env_steps_sampled_lifetime", stop_timesteps),
+    ):
+        if value is not None:
+            stop[key] = value
+            problem = _stop_problem(key, value)
+            if problem:
+                problems.append(f"{flag}: {problem}")
+    if num_samples is not None and num_samples < 1:
+        problems.append(f"--num-samples: expected an integer >= 1, got {num_samples}")
+    if problems:
+        raise ConfigError("\n".join(problems))
     if num_samples is not None:
-        if num_samples < 1:
-            raise ConfigError(f"--num-samples: expected an integer >= 1, got {num_samples}")
         return dataclasses.replace(exp, config=config, stop=stop, num_samples=num_samples)
     return dataclasses.replace(exp, config=config, stop=stop)
 

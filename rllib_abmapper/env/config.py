@@ -18,6 +18,12 @@ class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type, out of range, or impossible."""
 
 
+#: The largest map side (rows or columns) of any map source: generated, ASCII, MovingAI or YAML.
+#: Map files are checked against it before any array is allocated (a 100000 x 100000 header
+#: would ask for 10 GB), and distance fields of larger maps would not fit in memory anyway.
+MAX_MAP_SIDE = 1024
+
+
 class RewardConfig(BaseModel):
     """Per-agent, per-step reward terms (the paper's values by default).
 
@@ -59,8 +65,8 @@ class EnvConfig(BaseModel):
     map_file: str | None = None
     map_ascii: str | None = None
     map_generator: Literal["warehouse", "random", "empty"] = "warehouse"
-    map_height: int = Field(25, ge=2, le=1024)
-    map_width: int = Field(31, ge=2, le=1024)
+    map_height: int = Field(25, ge=2, le=MAX_MAP_SIDE)
+    map_width: int = Field(31, ge=2, le=MAX_MAP_SIDE)
     obstacle_density: float = Field(0.27, ge=0.0, lt=0.6)
     map_seed: int = 0
     # Dynamic obstacles.
@@ -191,9 +197,16 @@ def make_env_config(raw: Mapping[str, Any] | EnvConfig | None = None) -> EnvConf
     """
     if isinstance(raw, EnvConfig):
         return raw
-    raw = dict(raw or {})
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"env_config: expected a mapping of settings, got {raw!r}")
+    raw = dict(raw)
+    bad_keys = [k for k in raw if not isinstance(k, str)]
+    if bad_keys:
+        raise ConfigError(f"env_config: keys must be names (strings), got {bad_keys[0]!r}")
     scenario = raw.get("scenario", "crowded_1")
-    if scenario not in SCENARIOS:
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
         raise ConfigError(
             f"env_config.scenario: unknown scenario {scenario!r}; allowed: {', '.join(SCENARIOS)}"
         )

@@ -156,16 +156,26 @@ class GridWorld:
             self._fixed = (self._flat(fixed_starts), self._flat(fixed_goals))
             check_fixed_tasks(gm, self._components, *self._fixed, n)
         free = gm.free_cells.size
+        if free == 0:
+            source = (
+                "map_file"
+                if cfg.map_file is not None
+                else "map_ascii"
+                if cfg.map_ascii is not None
+                else "obstacle_density"
+            )
+            raise ConfigError(
+                f"env_config.{source}: map {gm.name!r} ({gm.height} x {gm.width}) has no free "
+                f"cell; the {n} agents need at least {n} free cells"
+            )
         if n + cfg.num_dynamic_obstacles > free:
             room = free - cfg.num_dynamic_obstacles
-            allowed = (
-                f"num_agents <= {room}"
-                if room >= 1
-                else f"num_dynamic_obstacles <= {free - n}"
-                if free > n
-                else f"num_agents < {free}"
-            )
-            field = "num_agents" if room >= 1 else "num_dynamic_obstacles"
+            if room >= 1:
+                field, allowed = "num_agents", f"num_agents <= {room}"
+            elif free > n:
+                field, allowed = "num_dynamic_obstacles", f"num_dynamic_obstacles <= {free - n}"
+            else:  # the agents alone do not fit
+                field, allowed = "num_agents", f"num_agents + num_dynamic_obstacles <= {free}"
             raise ConfigError(
                 f"env_config.{field}: {n} agents and {cfg.num_dynamic_obstacles} dynamic "
                 f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rllib_abmapper.env.config import MAX_MAP_SIDE
 from rllib_abmapper.env.grid_map import GridMap
 
 STRING_SOURCE = "<string>"
@@ -73,6 +74,19 @@ class MapSpec:
 # --------------------------------------------------------------------------------------------
 
 
+#: The largest map file read: a YAML map of MAX_MAP_SIDE**2 obstacles is about 20 MB.
+MAX_MAP_FILE_BYTES = 64 * 2**20
+
+
+def _check_size(source: str, height: int, width: int, line: str = "") -> None:
+    """Refuses a map larger than MAX_MAP_SIDE on either side, before its grid is allocated."""
+    if height > MAX_MAP_SIDE or width > MAX_MAP_SIDE:
+        raise MapFormatError(
+            f"{source}: {line}the map is {height} x {width} (rows x columns); allowed: at most "
+            f"{MAX_MAP_SIDE} on each side"
+        )
+
+
 def load_map(path: str | os.PathLike) -> MapSpec:
     """Loads a map file, choosing the format by its extension.
 
@@ -99,6 +113,12 @@ def load_map(path: str | os.PathLike) -> MapSpec:
         what = "is not a file" if file.exists() else "does not exist"
         raise MapFormatError(f"{file}: cannot load map: the path {what}")
     try:
+        size = file.stat().st_size
+        if size > MAX_MAP_FILE_BYTES:
+            raise MapFormatError(
+                f"{file}: the map file has {size:,} bytes; allowed: at most "
+                f"{MAX_MAP_FILE_BYTES:,} (maps of at most {MAX_MAP_SIDE} x {MAX_MAP_SIDE} cells)"
+            )
         text = file.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
         raise MapFormatError(f"{file}: map files must be UTF-8 text ({err})") from err
@@ -226,6 +246,8 @@ def parse_reference_yaml(text: str, source: str = STRING_SOURCE) -> MapSpec:
             "dimensions",
         )
     width, height = int(dims[0]), int(dims[1])
+    line = _node_line(root, "map", "dimensions")
+    _check_size(source, height, width, f"line {line}: " if line is not None else "")
     bounds = f"x must be in [0, {width}) and y in [0, {height})"
 
     obstacles = map_data.get("obstacles")
@@ -445,6 +467,7 @@ def parse_movingai(text: str, source: str = STRING_SOURCE) -> MapSpec:
             f"{header_form}"
         )
     height, width = sizes["height"], sizes["width"]
+    _check_size(source, height, width, "lines 2-3: ")
     body = lines[4:]
     while body and not body[-1]:
         body.pop()
@@ -526,6 +549,7 @@ def parse_ascii(text: str, source: str = STRING_SOURCE) -> MapSpec:
             f"{source}: the ASCII map has no rows; allowed cells: {_ASCII_ALLOWED}"
         )
     width = len(rows[0])
+    _check_size(source, len(rows), width)
     grid = np.zeros((len(rows), width), dtype=bool)
     starts: dict[str, tuple[int, int]] = {}
     goals: dict[str, tuple[int, int]] = {}
