@@ -63,13 +63,16 @@ def test_unknown_experiment_key_names_file_experiment_and_hint():
     assert "Allowed: checkpoint_config, config, env, num_samples, run, stop, tune_config" in line
 
 
-def test_unknown_config_key_has_did_you_mean_and_allowed_keys():
+def test_unknown_config_key_has_did_you_mean_and_the_closest_few_keys():
     with pytest.raises(ConfigError) as info:
         load_experiments(DATA / "bad_keys.yaml")
     line = next(x for x in str(info.value).splitlines() if "trian_batch" in x)
     assert "bad_keys.yaml: experiment 'typos': config: unknown config key" in line
     assert "did you mean 'train_batch_size_per_learner'?" in line
-    assert "Allowed: " in line and "lr, " in line and "num_env_runners" in line
+    # The closest five of RLlib's ~250 keys, not all of them.
+    closest = line.split("allowed: ", 1)[1].split(", ")
+    assert len(closest) == 5 and "train_batch_size" in closest
+    assert "num_env_runners" not in line
 
 
 def test_env_config_typo_fails_before_ray():
@@ -166,9 +169,9 @@ def test_other_checks():
     msg = error_of(exp_dict({"model_config": {"fcnet_hidden": [32]}}))
     assert "did you mean 'fcnet_hiddens'?" in msg
     # Multi-agent settings.
-    msg = error_of(exp_dict({"policy_mapping_fn": {"type": "no.such.Module"}}))
-    assert "cannot import 'no.such.Module'" in msg
-    msg = error_of(exp_dict({"policy_mapping_fn": {"type": "os.path.join"}}))
+    msg = error_of(exp_dict({"policy_mapping_fn": {"type": "rllib_abmapper.no.Such"}}))
+    assert "cannot import 'rllib_abmapper.no.Such'" in msg
+    msg = error_of(exp_dict({"policy_mapping_fn": {"type": "rllib_abmapper.tuned_yaml.os"}}))
     assert "is not a class" in msg
     spec = {"run": "PPO", "env": "abmapper_per_agent", "config": {"policies": ["a", "b"]}}
     assert "maps every agent to 'default_policy'" in error_of({"e": spec})
