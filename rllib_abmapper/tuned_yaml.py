@@ -61,6 +61,7 @@ from ray import tune
 from ray.tune import Callback
 from ray.tune.stopper import Stopper
 
+from rllib_abmapper import run_recovery
 from rllib_abmapper.env.config import ConfigError, make_env_config
 from rllib_abmapper.registration import ENV_NAMES
 
@@ -1830,9 +1831,14 @@ class ProgressPrinter(Callback):
         self._print(f"[{trial}] {format_metrics(result)}")
 
     def on_checkpoint(self, iteration: int, trials: list, trial: Any, checkpoint: Any, **info):
-        """Prints the checkpoint's path."""
+        """Marks the checkpoint complete (`run_recovery.MARKER`) and prints its path."""
         del iteration, trials, info
-        self._print(f"[{trial}] checkpoint {getattr(checkpoint, 'path', checkpoint)}")
+        path = getattr(checkpoint, "path", None)
+        if isinstance(path, str) and os.path.isdir(path):
+            # Tune calls this before it registers the checkpoint: the trial's last result is
+            # the one the checkpoint was taken after.
+            run_recovery.write_marker(path, trial.last_result or {})
+        self._print(f"[{trial}] checkpoint {path or checkpoint}")
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info):
         """Says a trial failed (the summary prints the error)."""
@@ -1899,7 +1905,13 @@ def run_experiment(
     _ACTIVE_STOP[exp.name] = dict(exp.stop)
     cbs = list(callbacks) if callbacks is not None else [ProgressPrinter()]
     exp_path = os.path.join(storage_path, exp.name)
+    # Tune saves its state and the trials' result files every TUNE_GLOBAL_CHECKPOINT_S
+    # ("auto": 10 s or more); a killed driver loses what came after. Every 2 s here: the
+    # files are small, and a resume then loses at most that.
+    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
     if resume and tune.Tuner.can_restore(exp_path):
+        for note in run_recovery.repair_experiment_state(exp_path):
+            say(note)
         resume_config, extended = _resume_config(exp_path, stopper)
         # The run config (callbacks included) and the stopper come back from the saved state;
         # the stopper then applies `_ACTIVE_STOP[exp.name]`, this run's criteria.
