@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -190,13 +191,38 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Exit code of an interrupted `abmapper train` (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+
+
+def _resume_command(args: argparse.Namespace, storage: str) -> str:
+    """The `abmapper train ... --resume` line that continues this run, with its options."""
+    parts = ["abmapper", "train", os.path.abspath(args.file), "--storage-path", storage]
+    for flag, value in (
+        ("--experiment", args.experiment),
+        ("--address", args.address),
+        ("--runtime-env", args.runtime_env),
+        ("--num-cpus", args.num_cpus),
+        ("--num-env-runners", args.num_env_runners),
+        ("--num-samples", args.num_samples),
+        ("--stop-iters", args.stop_iters),
+        ("--stop-timesteps", args.stop_timesteps),
+    ):
+        if value is not None:
+            parts += [flag, str(value)]
+    for module in args.allow_module or []:
+        parts += ["--allow-module", module]
+    return shlex.join([*parts, "--resume"])
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """Runs the experiments of a tuned YAML with Tune (the removed `rllib train file.yaml`).
 
     Everything is checked before Ray starts; a bad file raises `ConfigError` (exit code 2).
 
     Returns:
-        0 when every trial finished, 1 when any failed.
+        0 when every trial finished, 1 when any failed, `EXIT_INTERRUPTED` (130) when the run
+        was interrupted (Ctrl-C): it then prints the `--resume` line that continues it.
     """
     from rllib_abmapper import tuned_yaml
     from rllib_abmapper.cluster import parse_runtime_env, plugin_runtime_env
@@ -248,7 +274,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             include_dashboard=False,
             runtime_env=runtime_env or None,
         )
-    failed = 0
+    failed = unfinished = 0
     try:
         rllib_abmapper.register()  # names registered before this ray.init are pushed once only
         have = ray.cluster_resources().get("CPU", 0.0)
@@ -264,8 +290,21 @@ def cmd_train(args: argparse.Namespace) -> int:
             text, errors = tuned_yaml.summarize(exp, results)
             print(text, flush=True)
             failed += errors
+            unfinished += tuned_yaml.unfinished_trials(results)
+            if unfinished:
+                break  # Ctrl-C stops Tune, which returns; the next experiments wait too
+    except KeyboardInterrupt:  # a second Ctrl-C, while Tune saves or shuts down
+        unfinished += 1
     finally:
         ray.shutdown()
+    if unfinished:
+        print(
+            "abmapper: interrupted; the checkpoints and results so far are saved. Continue "
+            f"with:\n  {_resume_command(args, storage)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        return EXIT_INTERRUPTED
     return 1 if failed else 0
 
 

@@ -28,6 +28,7 @@ import json
 import math
 import os
 import re
+import tempfile
 from collections.abc import Mapping
 from typing import Any
 
@@ -116,13 +117,102 @@ def _set_aside(path: str, keep: list[str], drop: list[str]) -> None:
     os.replace(tmp, path)
 
 
+def _staged_copies(trial_dir: str, name: str) -> list[str]:
+    """`name` in the driver staging folders of earlier Ray sessions for this trial.
+
+    Tune writes a trial's results under `<ray temp>/session_*/artifacts/<start>/<experiment>/
+    driver_artifacts/<trial>/` and copies them to the storage path every few seconds; after a
+    killed driver the staged copy can hold rows the storage path has not got.
+    """
+    trial = os.path.basename(os.path.normpath(trial_dir))
+    experiment = os.path.basename(os.path.dirname(os.path.normpath(trial_dir)))
+    root = os.environ.get("RAY_TMPDIR") or os.path.join(tempfile.gettempdir(), "ray")
+    pattern = os.path.join(
+        glob.escape(root),
+        "session_*",
+        "artifacts",
+        "*",
+        glob.escape(experiment),
+        "driver_artifacts",
+        glob.escape(trial),
+        name,
+    )
+    return glob.glob(pattern)
+
+
+def _csv_iteration(header: list[str], line: str) -> float | None:
+    row = dict(zip(header, next(csv.reader(io.StringIO(line)), []), strict=False))
+    return _iteration_of(row) if "training_iteration" in row else None
+
+
+def _json_iteration(line: str) -> float | None:
+    try:
+        return _iteration_of(json.loads(line))
+    except ValueError:
+        return None
+
+
+def _recover_rows(trial_dir: str, name: str) -> int:
+    """Adds to `trial_dir/name` the rows a staged copy has and it lacks, in iteration order.
+
+    Returns:
+        How many rows were added.
+    """
+    path = os.path.join(trial_dir, name)
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.readlines()
+    except OSError:
+        lines = []  # Tune had not copied it yet
+    is_csv = name.endswith(".csv")
+    header = lines[:1] if is_csv else []
+    extra: dict[float, str] = {}
+    for copy in _staged_copies(trial_dir, name):
+        try:
+            with open(copy, encoding="utf-8") as f:
+                staged = f.readlines()
+        except OSError:
+            continue
+        if is_csv:
+            if not staged or (header and staged[:1] != header):
+                continue  # other columns: not the same history
+            header = staged[:1]
+        fields = next(csv.reader(header), []) if is_csv else []
+        have = {
+            _csv_iteration(fields, x) if is_csv else _json_iteration(x)
+            for x in lines[len(header) if lines else 0 :]
+        }
+        for line in staged[len(header) :]:
+            iteration = _csv_iteration(fields, line) if is_csv else _json_iteration(line)
+            if iteration is not None and iteration not in have and line.endswith("\n"):
+                extra[iteration] = line
+    if not extra:
+        return 0
+    fields = next(csv.reader(header), []) if is_csv else []
+    rows = [
+        (_csv_iteration(fields, x) if is_csv else _json_iteration(x), x)
+        for x in lines[len(header) if lines else 0 :]
+    ]
+    rows += list(extra.items())
+    rows.sort(key=lambda r: -math.inf if r[0] is None else r[0])
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.writelines([*header, *(line for _, line in rows)])
+    os.replace(tmp, path)
+    return len(extra)
+
+
 def trim_history(trial_dir: str, last_iteration: float) -> int:
-    """Sets aside the rows of `result.json` and `progress.csv` after `last_iteration`.
+    """Completes `result.json` and `progress.csv`, then sets aside rows after `last_iteration`.
+
+    Rows only a staged copy holds (`_staged_copies`) are added first.
 
     Returns:
         How many `result.json` rows were set aside.
     """
     dropped = 0
+    _recover_rows(trial_dir, "result.json")
+    _recover_rows(trial_dir, "progress.csv")
     path = os.path.join(trial_dir, "result.json")
     if os.path.isfile(path):
         with open(path, encoding="utf-8") as f:
@@ -179,18 +269,26 @@ def repair_experiment_state(exp_path: str) -> list[str]:
         on_disk = disk_checkpoints(trial_dir)
         manager = trial.run_metadata.checkpoint_manager
         latest = manager.latest_checkpoint_result
-        match = _CHECKPOINT_DIR.fullmatch(os.path.basename(latest.checkpoint.path)) if latest else None
+        match = (
+            _CHECKPOINT_DIR.fullmatch(os.path.basename(latest.checkpoint.path)) if latest else None
+        )
         state_index = int(match.group(1)) if match else -1
-        resumed_iteration = float((latest.metrics or {}).get("training_iteration", 0)) if latest else 0.0
+        resumed_iteration = (
+            float((latest.metrics or {}).get("training_iteration", 0)) if latest else 0.0
+        )
         complete = [c for c in on_disk if c.metrics is not None]
         touched = False
-        for c in on_disk:
-            if c.index > state_index and c.metrics is None:
-                notes.append(f"{trial}: {os.path.basename(c.path)} is incomplete; not used")
+        notes.extend(
+            f"{trial}: {os.path.basename(c.path)} is incomplete; not used"
+            for c in on_disk
+            if c.index > state_index and c.metrics is None
+        )
         if complete and complete[-1].index > state_index:
             newest = complete[-1]
             manager.register_checkpoint(
-                _TrainingResult(checkpoint=Checkpoint.from_directory(newest.path), metrics=dict(newest.metrics))
+                _TrainingResult(
+                    checkpoint=Checkpoint.from_directory(newest.path), metrics=dict(newest.metrics)
+                )
             )
             resumed_iteration = newest.metrics["training_iteration"]
             notes.append(

@@ -62,7 +62,7 @@ from ray.tune import Callback
 from ray.tune.stopper import Stopper
 
 from rllib_abmapper import run_recovery
-from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.registration import ENV_NAMES
 
 __all__ = [
@@ -577,8 +577,11 @@ def _check_import_allowed(dotted: str, path: str, allowed: Sequence[str], errors
 
 
 def _class_paths(value: Any, path: str) -> Iterator[tuple[str, str]]:
-    """`(path, dotted)` of every class path in a `config` value: `type:` strings anywhere, and
-    the strings of `_CLASS_PATH_KEYS`; `env_config` is the env's data and is not searched."""
+    """`(path, dotted)` of every class path in a `config` value.
+
+    Those are `type:` strings anywhere and the strings of `_CLASS_PATH_KEYS`; `env_config` is
+    the env's data and is not searched.
+    """
     if isinstance(value, Mapping):
         for key, sub in value.items():
             where = f"{path}.{key}"
@@ -770,8 +773,11 @@ def _check_stop(raw: Any, where: str, errors: list[str]) -> dict[str, float]:
 
 
 def _stop_problem(key: str, value: Any) -> str | None:
-    """What is wrong with a stop threshold: a counter or clock (`training_iteration`, `*_lifetime`,
-    `time_total_s`) must be above 0, else the run stops after its first iteration."""
+    """What is wrong with a stop threshold, or None.
+
+    A counter or clock (`training_iteration`, `*_lifetime`, `time_total_s`) must be above 0,
+    else the run stops after its first iteration.
+    """
     counter = key in _RESULT_KEYS or key.endswith("_lifetime")
     if counter and not (_is_number(value) and math.isfinite(value) and value > 0):
         return f"expected a number > 0 (a count or seconds), got {value!r}"
@@ -879,9 +885,7 @@ _FLAG = _Option(lambda v: isinstance(v, bool), "true or false")
 
 
 def _number_in(low: float, high: float) -> _Option:
-    return _Option(
-        lambda v: _is_number(v) and low <= v <= high, f"a number in [{low:g}, {high:g}]"
-    )
+    return _Option(lambda v: _is_number(v) and low <= v <= high, f"a number in [{low:g}, {high:g}]")
 
 
 def _or(option: _Option, *values: Any) -> _Option:
@@ -937,6 +941,8 @@ def _check_ranges(config: Mapping[str, Any], where: str, errors: list[str]) -> N
             if not option.ok(candidate):
                 errors.append(f"{where}.{key}: expected {option.expected}, got {candidate!r}")
                 break
+
+
 _TIME_ATTR = _Option(
     lambda v: isinstance(v, str) and bool(v),
     "a result key that grows, e.g. training_iteration or time_total_s",
@@ -1292,9 +1298,11 @@ def _check_env(env: str, where: str, errors: list[str], allowed: Sequence[str]) 
 
 
 def resolve_map_files(value: Any, base_dir: str) -> Any:
-    """`value` (an `env_config`, search spaces and all) with every relative `map_file` made
-    absolute against `base_dir`: trials run in folders of their own, so they get the absolute
-    path. `~` is expanded; other values are unchanged."""
+    """`value` (an `env_config`, search spaces and all) with every `map_file` made absolute.
+
+    Relative paths are joined to `base_dir`: trials run in folders of their own, so they get
+    the absolute path. `~` is expanded; other values are unchanged.
+    """
 
     def resolve(path: Any) -> Any:
         if not isinstance(path, str) or not path:
@@ -1319,9 +1327,11 @@ def resolve_map_files(value: Any, base_dir: str) -> Any:
 
 
 def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
-    """Builds one world per candidate env config (every grid-search and choice value), so a
-    missing or malformed map, more agents than free cells or unreachable fixed tasks fail here,
-    before Ray starts, and not in a trial."""
+    """Builds one world per candidate env config (every grid-search and choice value).
+
+    So a missing or malformed map, more agents than free cells or unreachable fixed tasks fail
+    here, before Ray starts, and not in a trial.
+    """
     from rllib_abmapper.env.grid_world import GridWorld
 
     if not all(_valid_search_space(spec) for _, spec in _search_leaves(env_config)):
@@ -2041,6 +2051,13 @@ def _trial_table(
     return lines
 
 
+def unfinished_trials(results: Any) -> int:
+    """How many trials of a `ResultGrid` neither finished nor failed (an interrupted run)."""
+    analysis = getattr(results, "_experiment_analysis", None)
+    trials = getattr(analysis, "trials", None) or []
+    return sum(1 for t in trials if t.status not in ("TERMINATED", "ERROR"))
+
+
 def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     """The end-of-run report: errors, one line per trial, the best trial's config and result.
 
@@ -2061,7 +2078,11 @@ def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     """
     metric = exp.tune_config.get("metric", _DEFAULT_METRIC)
     mode = exp.tune_config.get("mode", "max")
-    lines = [f"== {exp.name}: {len(results)} trial(s), {results.num_errors} errored"]
+    unfinished = unfinished_trials(results)
+    lines = [
+        f"== {exp.name}: {len(results)} trial(s), {results.num_errors} errored"
+        + (f", {unfinished} unfinished (interrupted)" if unfinished else "")
+    ]
     for r in results:
         if r.error is not None:
             error_file = os.path.join(r.path, "error.txt")
