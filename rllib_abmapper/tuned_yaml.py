@@ -2052,9 +2052,17 @@ def _trial_table(
 
 
 def unfinished_trials(results: Any) -> int:
-    """How many trials of a `ResultGrid` neither finished nor failed (an interrupted run)."""
-    analysis = getattr(results, "_experiment_analysis", None)
-    trials = getattr(analysis, "trials", None) or []
+    """How many trials of a `ResultGrid` neither finished nor failed (an interrupted run).
+
+    Read from the experiment state Tune saved last: after Ctrl-C Tune stops its trials in
+    memory, but saves them as PENDING, to be resumed.
+    """
+    from ray.tune import ExperimentAnalysis
+
+    try:
+        trials = ExperimentAnalysis(results.experiment_path).trials
+    except (OSError, ValueError):
+        return 0
     return sum(1 for t in trials if t.status not in ("TERMINATED", "ERROR"))
 
 
