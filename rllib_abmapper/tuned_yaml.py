@@ -1796,7 +1796,37 @@ def _agent_steps_per_s(result: Mapping[str, Any]) -> float | None:
         steps = sum(v for v in steps.values() if _is_number(v))
     if not _is_number(steps) or not _is_number(seconds) or seconds <= 0:
         return None
-    return steps / seconds
+    rate = steps / seconds
+    return rate if math.isfinite(rate) else None  # nan while the env runners are down
+
+
+def _sampled_nothing(flat: Mapping[str, Any]) -> bool:
+    """Whether an iteration's result says no env step was sampled (its env runners were down)."""
+    steps = flat.get("env_runners/num_env_steps_sampled")
+    return not (_is_number(steps) and math.isfinite(steps) and steps > 0)
+
+
+def _restarts(flat: Mapping[str, Any]) -> int:
+    value = flat.get("fault_tolerance/num_remote_worker_restarts")
+    return int(value) if _is_number(value) and math.isfinite(value) else 0
+
+
+def _fault_notes(flat: Mapping[str, Any]) -> list[str]:
+    """What a progress line says about failed env runners.
+
+    An iteration that sampled nothing still counts as an iteration (and toward
+    `stop.training_iteration`), so it is said.
+    """
+    notes = []
+    if _sampled_nothing(flat):
+        notes.append("NOTHING SAMPLED (env runners down?)")
+    healthy = flat.get("fault_tolerance/num_healthy_workers")
+    if _restarts(flat) or _sampled_nothing(flat):
+        notes.append(
+            f"env runners: {healthy if _is_number(healthy) else '?'} healthy, "
+            f"{_restarts(flat)} restart(s) so far"
+        )
+    return notes
 
 
 def format_metrics(result: Mapping[str, Any]) -> str:
@@ -1817,6 +1847,7 @@ def format_metrics(result: Mapping[str, Any]) -> str:
     rate = _agent_steps_per_s(result)
     if rate is not None:
         parts.append(f"{rate:,.0f} agent-steps/s")
+    parts += _fault_notes(flat)
     if _is_number(flat.get("time_this_iter_s")):
         parts.append(f"{flat['time_this_iter_s']:.2f} s/iter")
     return " | ".join(parts)
@@ -2066,6 +2097,29 @@ def unfinished_trials(results: Any) -> int:
     return sum(1 for t in trials if t.status not in ("TERMINATED", "ERROR"))
 
 
+def _fault_summary(results: Any) -> list[str]:
+    """One line per trial whose env runners failed.
+
+    It gives the restarts and the iterations that sampled nothing (their samples are lost; the
+    iterations counted all the same).
+    """
+    lines = []
+    for r in results:
+        frame = getattr(r, "metrics_dataframe", None)
+        if frame is None or frame.empty:
+            continue
+        rows = [_flat_result(row) for row in frame.to_dict("records")]
+        empty = sum(1 for row in rows if _sampled_nothing(row))
+        restarts = max((_restarts(row) for row in rows), default=0)
+        if empty or restarts:
+            lines.append(
+                f"  env runner faults in {os.path.basename(r.path)}: {restarts} restart(s); "
+                f"{empty} of {len(rows)} iteration(s) sampled nothing (their samples are lost; "
+                "stop on num_env_steps_sampled_lifetime to train on a sample budget)"
+            )
+    return lines
+
+
 def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     """The end-of-run report: errors, one line per trial, the best trial's config and result.
 
@@ -2128,6 +2182,7 @@ def summarize(exp: Experiment, results: Any) -> tuple[str, int]:
     if metric in flat:
         last[metric] = flat[metric]
     config = _config_view(exp, best.config or {})
+    lines += _fault_summary(results)
     lines += [
         f"best trial {how}: {best.path}",
         "  config:",
