@@ -555,7 +555,14 @@ ALLOWED_MODULES = ("rllib_abmapper", "ray")
 
 #: `config` keys (at any depth outside `env_config`) whose string value RLlib imports as a class
 #: path (`update_from_dict`, `deserialize_type`); any `type:` of a mapping is one too.
-_CLASS_PATH_KEYS = ("callbacks", "callbacks_class", "sample_collector", "custom_model")
+_CLASS_PATH_KEYS = (
+    "callbacks",
+    "callbacks_class",
+    "sample_collector",
+    "custom_model",
+    "policy_mapping_fn",  # `multi_agent()` builds a bare class path string with `from_config`
+    "observation_fn",
+)
 
 
 def _module_allowed(module: str, allowed: Sequence[str]) -> bool:

@@ -154,7 +154,11 @@ class GridWorld:
                     f"num_agents is {n}; set num_agents to {len(fixed_starts)}"
                 )
             self._fixed = (self._flat(fixed_starts), self._flat(fixed_goals))
-            check_fixed_tasks(gm, self._components, *self._fixed, n)
+            try:
+                check_fixed_tasks(gm, self._components, *self._fixed, n)
+            except ConfigError as err:  # name the file that fixes the tasks
+                field = "map_file" if cfg.map_file is not None else "map_ascii"
+                raise ConfigError(f"env_config.{field}: map {gm.name!r}: {err}") from None
         free = gm.free_cells.size
         if free == 0:
             source = (
