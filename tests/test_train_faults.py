@@ -256,7 +256,8 @@ def wait_for_checkpoints(proc: subprocess.Popen, log: Path, n: int, timeout: flo
 
 
 def ray_processes(session: str) -> list[str]:
-    out = subprocess.run(["ps", "-eo", "pid,stat,args"], capture_output=True, text=True).stdout
+    ps = ["ps", "-eo", "pid,stat,args"]
+    out = subprocess.run(ps, capture_output=True, text=True, check=True).stdout
     return [line for line in out.splitlines() if session in line and " Z" not in line]
 
 
@@ -285,9 +286,10 @@ def test_kill_9_after_a_checkpoint_then_resume_continues_the_run(tmp_path):
     first = {p.name: p.stat().st_mtime_ns for p in trial_dir(tmp_path).glob("checkpoint_*")}
     assert {"checkpoint_000000", "checkpoint_000001"} <= set(first)
 
+    again = [*CLI, "train", str(tmp_path / "faults.yaml"), "--storage-path", str(tmp_path / "res")]
     resumed = subprocess.run(
-        [*CLI, "train", str(tmp_path / "faults.yaml"), "--storage-path", str(tmp_path / "res")]
-        + ["--num-cpus", "2", "--resume", "--stop-iters", "4"],
+        [*again, "--num-cpus", "2", "--resume", "--stop-iters", "4"],
+        check=False,
         capture_output=True,
         text=True,
         env=ENV,
@@ -318,7 +320,7 @@ def test_ctrl_c_exits_non_zero_and_prints_the_resume_line_that_works(tmp_path):
     argv = shlex.split(line)
     assert argv[:2] == ["abmapper", "train"] and argv[-1] == "--resume"
     resumed = subprocess.run(
-        [*CLI, *argv[1:]], capture_output=True, text=True, env=ENV, timeout=300
+        [*CLI, *argv[1:]], check=False, capture_output=True, text=True, env=ENV, timeout=300
     )
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     iterations = [i for i, _ in history(tmp_path)]
