@@ -256,7 +256,7 @@ def wait_for_checkpoints(proc: subprocess.Popen, log: Path, n: int, timeout: flo
 
 
 def ray_processes(session: str) -> list[str]:
-    ps = ["ps", "-eo", "pid,stat,args"]
+    ps = ["ps", "-eww", "-o", "pid,stat,args"]  # full lines: pytest sets COLUMNS
     out = subprocess.run(ps, capture_output=True, text=True, check=True).stdout
     return [line for line in out.splitlines() if session in line and " Z" not in line]
 
@@ -325,3 +325,30 @@ def test_ctrl_c_exits_non_zero_and_prints_the_resume_line_that_works(tmp_path):
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     iterations = [i for i, _ in history(tmp_path)]
     assert iterations == sorted(set(iterations)) and iterations[-1] == 3
+
+
+def children(pid: int) -> list[tuple[int, str]]:
+    ps = ["ps", "-eww", "-o", "pid,ppid,args"]
+    out = subprocess.run(ps, capture_output=True, text=True, check=True).stdout.splitlines()[1:]
+    rows = [line.split(None, 2) for line in out]
+    return [(int(r[0]), r[2]) for r in rows if len(r) == 3 and int(r[1]) == pid]
+
+
+@pytest.mark.slow
+def test_a_killed_env_runner_is_said_on_the_progress_line_and_in_the_summary(tmp_path):
+    config = {**TINY["faults"]["config"], "num_env_runners": 1}
+    data = {"faults": {**TINY["faults"], "stop": {"training_iteration": 4}, "config": config}}
+    proc, log = start_train(tmp_path, data)
+    text = wait_for_checkpoints(proc, log, 1)
+    session = re.search(r"session_[0-9_-]+", text).group(0)
+    found = ray_processes(session)
+    raylets = [int(x.split()[0]) for x in found if "raylet/raylet" in x]
+    assert len(raylets) == 1, (session, [x[:300] for x in found])
+    (raylet,) = raylets
+    (runner,) = [pid for pid, args in children(raylet) if "EnvRunner" in args]
+    os.kill(runner, signal.SIGKILL)
+    assert proc.wait(timeout=240) == 0
+    text = log.read_text()
+    assert "NOTHING SAMPLED (env runners down?)" in text
+    summary = re.search(r"env runner faults in \S+: (\d+) restart\(s\); (\d+) of 4", text)
+    assert summary and int(summary.group(2)) >= 1, text
