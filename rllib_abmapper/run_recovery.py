@@ -29,7 +29,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 #: Written into a checkpoint folder once Tune reported the checkpoint (it is complete then):
@@ -242,11 +242,15 @@ def trim_history(trial_dir: str, last_iteration: float) -> int:
     return dropped
 
 
-def repair_experiment_state(exp_path: str) -> list[str]:
+def repair_experiment_state(
+    exp_path: str, will_resume: Callable[[Any], bool] | None = None
+) -> list[str]:
     """Makes Tune's newest experiment state at `exp_path` agree with the checkpoints on disk.
 
     Args:
         exp_path: the experiment folder (`STORAGE_PATH/EXPERIMENT`).
+        will_resume: whether a (Tune) trial will run again; others, finished trials that stay
+            finished, are left as they are. Default: every trial that did not finish.
 
     Returns:
         One line per change, for the user (empty when the state was up to date).
@@ -265,6 +269,9 @@ def repair_experiment_state(exp_path: str) -> list[str]:
     for entry in state.get("trial_data", []):
         trial = Trial.from_json_state(entry[0], stub=True)
         trial.restore_run_metadata(entry[1])
+        resumes = will_resume(trial) if will_resume else trial.status != "TERMINATED"
+        if not resumes:
+            continue
         trial_dir = os.path.join(exp_path, trial.relative_logdir)
         on_disk = disk_checkpoints(trial_dir)
         manager = trial.run_metadata.checkpoint_manager

@@ -1958,7 +1958,12 @@ def run_experiment(
     # files are small, and a resume then loses at most that.
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
     if resume and tune.Tuner.can_restore(exp_path):
-        for note in run_recovery.repair_experiment_state(exp_path):
+        # As `_resume_config` decides: unfinished and errored trials, and finished ones short
+        # of this run's stop criteria, run again.
+        def will_resume(trial: Any) -> bool:
+            return trial.status != "TERMINATED" or not stopper.met(trial.last_result or {})
+
+        for note in run_recovery.repair_experiment_state(exp_path, will_resume):
             say(note)
         resume_config, extended = _resume_config(exp_path, stopper)
         # The run config (callbacks included) and the stopper come back from the saved state;
