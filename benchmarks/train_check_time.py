@@ -48,7 +48,7 @@ def main() -> None:
     parser.add_argument("files", nargs="*", type=Path, help="YAMLs (default: tuned_examples)")
     args = parser.parse_args()
     files = args.files or sorted((ROOT / "tuned_examples").glob("abmapper/*.yaml"))
-    print(f"load before: {os.getloadavg()[0]:.2f}")
+    print(f"load before: {os.getloadavg()[0]:.2f}", flush=True)
     print(f"{'file':<40} {'baseline s':>10} {'this s':>8} {'ratio':>6}")
     for path in files:
         base, this = [], []
@@ -56,7 +56,7 @@ def main() -> None:
             base.append(seconds(args.baseline, path))
             this.append(seconds(ROOT, path))
         b, t = statistics.median(base), statistics.median(this)
-        print(f"{path.relative_to(ROOT)!s:<40} {b:>10.3f} {t:>8.3f} {t / b:>6.2f}")
+        print(f"{path.relative_to(ROOT)!s:<40} {b:>10.3f} {t:>8.3f} {t / b:>6.2f}", flush=True)
     print(f"load after: {os.getloadavg()[0]:.2f}")
 
 
