@@ -25,6 +25,7 @@ PROBE = (
     "import rllib_abmapper\n"
     "t0 = time.perf_counter()\n"
     "for e in t.load_experiments({path!r}): t.check_trials(e)\n"
+    "assert rllib_abmapper.__file__.startswith({root!r}), rllib_abmapper.__file__\n"
     "print(time.perf_counter() - t0)\n"
 )
 
@@ -32,10 +33,11 @@ PROBE = (
 def seconds(checkout: Path, path: Path) -> float:
     env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
     out = subprocess.run(
-        [sys.executable, "-c", PROBE.format(path=str(path))],
+        [sys.executable, "-c", PROBE.format(path=str(path), root=str(checkout))],
         capture_output=True,
         text=True,
         env=env,
+        cwd=checkout,  # `-c` puts the working directory first on sys.path
         check=True,
     )
     return float(out.stdout.strip().splitlines()[-1])
@@ -47,7 +49,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("files", nargs="*", type=Path, help="YAMLs (default: tuned_examples)")
     args = parser.parse_args()
-    files = args.files or sorted((ROOT / "tuned_examples").glob("abmapper/*.yaml"))
+    files = [f.resolve() for f in args.files] or sorted(ROOT.glob("tuned_examples/abmapper/*.yaml"))
+    args.baseline = args.baseline.resolve()
     print(f"load before: {os.getloadavg()[0]:.2f}", flush=True)
     print(f"{'file':<40} {'baseline s':>10} {'this s':>8} {'ratio':>6}")
     for path in files:
