@@ -19,13 +19,19 @@ import argparse
 import json
 import math
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import yaml
 
-from rllib_abmapper.cli_checks import check_output_file, check_output_files, int_range
+from rllib_abmapper.cli_checks import (
+    check_output_dir,
+    check_output_file,
+    check_output_files,
+    int_range,
+)
 from rllib_abmapper.env.config import SCENARIOS, ConfigError, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
@@ -93,19 +99,50 @@ def _check_policy_args(args: argparse.Namespace) -> None:
     args.policy = args.policy or "lra_star"
 
 
-def _key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
-    """`KEY=VALUE` arguments as a dict, each value parsed as YAML (`3`, `true`, `[1, 2]`)."""
+def _key_values(items: list[str] | None, flag: str, nested: bool = False) -> dict[str, Any]:
+    """`KEY=VALUE` arguments as a dict, each value parsed as YAML (`3`, `true`, `[1, 2]`).
+
+    Args:
+        items: the arguments, in command-line order (a later one wins).
+        flag: the option's name, for messages.
+        nested: dotted keys become nested dicts (`rewards.scale=0.1` gives
+            `{"rewards": {"scale": 0.1}}`, merged with `rewards={move: -0.1}`); otherwise the
+            dotted key is kept as one key (`compare --config` sets it in the tuned config).
+
+    Raises:
+        ConfigError: an item is not `KEY=VALUE`, a key part is empty, a value is not YAML, or a
+            dotted key goes through a value that is not a mapping.
+    """
     out: dict[str, Any] = {}
     for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not all(p.strip() for p in key.split(".")):
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE (KEY may be dotted: a.b=1)")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            problem = str(err).splitlines()[0]
+            raise ConfigError(f"{flag} {item!r}: the value is not YAML ({problem})") from None
+        if not nested:
+            out[key] = value
+            continue
+        *parents, last = [p.strip() for p in key.split(".")]
+        node = out
+        for i, part in enumerate(parents):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                where = ".".join(parents[: i + 1])
+                raise ConfigError(f"{flag} {item!r}: {where} is {child!r}, not a mapping")
+            node = child
+        if isinstance(value, dict) and isinstance(node.get(last), dict):
+            value = {**node[last], **value}
+        node[last] = value
     return out
 
 
 def _env_config(args: argparse.Namespace) -> dict[str, Any]:
-    raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set")}
+    raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set", True)}
     make_env_config(raw)  # fail here, with the field named, before any episode
     return raw
 
@@ -273,13 +310,38 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Exit code of an interrupted `abmapper train` (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+
+
+def _resume_command(args: argparse.Namespace, storage: str) -> str:
+    """The `abmapper train ... --resume` line that continues this run, with its options."""
+    parts = ["abmapper", "train", os.path.abspath(args.file), "--storage-path", storage]
+    for flag, value in (
+        ("--experiment", args.experiment),
+        ("--address", args.address),
+        ("--runtime-env", args.runtime_env),
+        ("--num-cpus", args.num_cpus),
+        ("--num-env-runners", args.num_env_runners),
+        ("--num-samples", args.num_samples),
+        ("--stop-iters", args.stop_iters),
+        ("--stop-timesteps", args.stop_timesteps),
+    ):
+        if value is not None:
+            parts += [flag, str(value)]
+    for module in args.allow_module or []:
+        parts += ["--allow-module", module]
+    return shlex.join([*parts, "--resume"])
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """Runs the experiments of a tuned YAML with Tune (the removed `rllib train file.yaml`).
 
     Everything is checked before Ray starts; a bad file raises `ConfigError` (exit code 2).
 
     Returns:
-        0 when every trial finished, 1 when any failed.
+        0 when every trial finished, 1 when any failed, `EXIT_INTERRUPTED` (130) when the run
+        was interrupted (Ctrl-C): it then prints the `--resume` line that continues it.
     """
     from rllib_abmapper import final_evaluation, tuned_yaml
     from rllib_abmapper.cluster import parse_runtime_env, plugin_runtime_env
@@ -287,7 +349,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.address and args.num_cpus is not None:
         raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
     runtime_env = parse_runtime_env(args.runtime_env)
-    experiments = tuned_yaml.load_experiments(args.file)
+    experiments = tuned_yaml.load_experiments(args.file, allow_modules=args.allow_module or ())
     if args.experiment:
         names = [e.name for e in experiments]
         experiments = [e for e in experiments if e.name == args.experiment]
@@ -308,7 +370,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # RLlib's own config checks and the CPUs each trial needs, still before Ray starts.
     local_cpus = None if args.address else (args.num_cpus or os.cpu_count() or 1)
     needs = [tuned_yaml.check_trials(exp, num_cpus=local_cpus) for exp in experiments]
-    storage = os.path.abspath(os.path.expanduser(args.storage_path))
+    storage = str(check_output_dir(args.storage_path, "--storage-path").absolute())
 
     import ray
     import torch
@@ -331,7 +393,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             include_dashboard=False,
             runtime_env=runtime_env or None,
         )
-    failed = 0
+    failed = unfinished = 0
     try:
         rllib_abmapper.register()  # names registered before this ray.init are pushed once only
         have = ray.cluster_resources().get("CPU", 0.0)
@@ -347,8 +409,21 @@ def cmd_train(args: argparse.Namespace) -> int:
             text, errors = tuned_yaml.summarize(exp, results)
             print(text, flush=True)
             failed += errors
+            unfinished += tuned_yaml.unfinished_trials(results)
+            if unfinished:
+                break  # Ctrl-C stops Tune, which returns; the next experiments wait too
+    except KeyboardInterrupt:  # a second Ctrl-C, while Tune saves or shuts down
+        unfinished += 1
     finally:
         ray.shutdown()
+    if unfinished:
+        print(
+            "abmapper: interrupted; the checkpoints and results so far are saved. Continue "
+            f"with:\n  {_resume_command(args, storage)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        return EXIT_INTERRUPTED
     final_evaluation.run_final_evaluations(experiments, storage, trained=not failed)
     return 1 if failed else 0
 
@@ -498,6 +573,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("file", help="the tuned YAML")
     tr.add_argument("--experiment", help="run only this experiment of the file")
+    tr.add_argument(
+        "--allow-module",
+        action="append",
+        metavar="MOD",
+        help="let the YAML name classes (type: MOD.Class, callbacks, MOD:EnvId) from module "
+        "MOD too; without it only rllib_abmapper.* and ray.* are imported. Importing runs "
+        "the module's code: allow only modules you trust",
+    )
     tr.add_argument(
         "--address", help="join this Ray cluster (auto or HOST:PORT) instead of starting one"
     )
