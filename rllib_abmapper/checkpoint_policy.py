@@ -147,13 +147,11 @@ class CheckpointPolicy:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        from ray.rllib.core.rl_module.rl_module import RLModule
-
         torch.set_num_threads(1)
         generator_state = state.pop("generator_state")
         self.__dict__.update(state)
-        self.module = RLModule.from_checkpoint(str(self.module_dir))
-        self.module.eval()
+        # The same checks and warning filter as in the parent process.
+        self.module, _ = load_module(self.module_dir)
         self.generator = torch.Generator()
         self.generator.set_state(torch.from_numpy(generator_state))
 

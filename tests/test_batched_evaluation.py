@@ -202,7 +202,7 @@ def test_cli_refuses_workers_and_batch_sizes_below_one(value, flag):
 def test_cli_bad_workers_message_names_the_flag(capsys):
     assert main(["evaluate", "--scenario", "tiny", "--workers", "0"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "abmapper: --workers: 0 is not allowed; allowed: 1 or more"
+    assert err == "abmapper: argument --workers: must be an integer >= 1, got '0'"
 
 
 def test_evaluate_rejects_bad_arguments_by_name():

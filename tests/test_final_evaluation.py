@@ -64,7 +64,7 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
         ({"baseline": "lra"}, None, {}, "allowed: lra_star, lra_star_no_yield, random, or null"),
         ({"greedy": "yes"}, None, {}, "final_evaluation.greedy: expected true or false"),
         ({"episode": 5}, None, {}, "unknown key 'episode'; allowed: episodes, map_seeds"),
-        ({"set": {"num_agent": 3}}, None, {}, "final_evaluation.set: env_config.num_agent"),
+        ({"set": {"num_agent": 3}}, None, {}, "env_config.num_agent: unknown key"),
         (
             {"set": {"map_seed": 3}},
             None,
@@ -72,7 +72,12 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
             "final_evaluation.set.map_seed: the maps are map_seeds",
         ),
         ({}, None, {"num_samples": 2}, "evaluates the one policy an experiment trains"),
-        ({}, {"scenario": "tiny", "map_ascii": "A.a"}, {}, "the env reads its map from map_ascii"),
+        (
+            {},
+            {"scenario": "tiny", "map_ascii": "A..a", "num_agents": 1, "num_dynamic_obstacles": 0},
+            {},
+            "the env reads its map from map_ascii",
+        ),
         ([100], None, {}, "final_evaluation: expected a mapping with keys episodes"),
     ],
 )

@@ -121,8 +121,14 @@ COMMANDS: dict[str, Step] = {
     ),
     # Usage: evaluate and render.
     "abmapper evaluate CHECKPOINT": skip("names the command (placeholder); its forms run below"),
-    "abmapper evaluate --policy lra_star --scenario crowded_3 --episodes 100 --json lra.json": run(
-        FEW, expect=(REPORT,), files=("lra.json",)
+    "abmapper evaluate --policy lra_star --scenario crowded_3 --episodes 100 --json lra.jsonl": run(
+        FEW, expect=(REPORT,), files=("lra.jsonl",)
+    ),
+    "abmapper evaluate CHECKPOINT --scenario crowded_3 --episodes 500 --workers 2": run(
+        ("CHECKPOINT", "results/abmapper-crowded-1"),
+        ("--scenario crowded_3", "--scenario tiny"),
+        ("--episodes 500", "--episodes 4"),
+        expect=(REPORT, r"4 episodes"),
     ),
     "abmapper evaluate --policy lra_star --scenario crowded_1 --set num_agents=50 --set connectivity=4": run(
         ("connectivity=4", "connectivity=4 --episodes 2"), expect=(r"'num_agents': 50", REPORT)
@@ -182,6 +188,9 @@ COMMANDS: dict[str, Step] = {
     ),
     "python -m rllib_abmapper.rllib_cli": skip("names the module; `rllib` runs it above"),
     # AB-Mapper: train, resume, evaluate, render.
+    "abmapper train ... --resume": skip(
+        "the line an interrupted train prints; tests/test_train_faults.py runs it as printed"
+    ),
     "abmapper train FILE.yaml": skip("names the command (placeholder); its forms run below"),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
         ONE_ITER, expect=(TRAIN_PROGRESS,)
@@ -408,7 +417,7 @@ def test_readme_commands_run_as_written(tmp_path):
                 assert _evaluate_success(rerun_output) == pytest.approx(
                     _per_map_success(output, label), abs=0.051
                 ), f"{rerun}\n{rerun_output}\n{output}"
-        if readme.endswith("--json lra.json"):
-            assert (
-                json.loads((tmp_path / "lra.json").read_text())["summary"]["success_rate"]["n"] == 2
-            )
+        if readme.endswith("--json lra.jsonl"):
+            # JSON lines: a header, one line per episode, the summary last.
+            lines = (tmp_path / "lra.jsonl").read_text().splitlines()
+            assert json.loads(lines[-1])["summary"]["success_rate"]["n"] == 2
