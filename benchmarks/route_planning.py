@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 MODES = ("static", "around_finished")
 

@@ -36,7 +36,7 @@ from rllib_abmapper.env.config import SCENARIOS, ConfigError, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
 from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run_episode
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
 #: Largest `--cell-px`: a crowded map at 32 px a cell is already a 1280 x 1280 frame.
@@ -60,7 +60,7 @@ def _make_policy(args: argparse.Namespace) -> Any:
     _check_policy_args(args)
     name, seed = args.policy, args.seed
     if getattr(args, "checkpoint", None):
-        from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+        from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
         return CheckpointPolicy(
             args.checkpoint,

@@ -7,7 +7,7 @@ same for every method) and its `seed` by the run's. All runs are trials of one R
 experiment, so they spread over the cores of the machine or a cluster (each trial asks for what
 its algorithm needs). After training, a trial saves a checkpoint
 and evaluates the final policy on held-out episodes with `evaluation.evaluate` and
-`checkpoint_policy.CheckpointPolicy` (the same episodes for every method), then writes
+`policies.checkpoint.CheckpointPolicy` (the same episodes for every method), then writes
 `OUT/runs/<run id>/result.json`. A rerun with the same `--out` skips every run that has its
 result file (an interrupted run starts again from scratch).
 
@@ -314,7 +314,7 @@ def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
     from ray.tune.registry import get_trainable_cls
 
     import rllib_abmapper
-    from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+    from rllib_abmapper.policies.checkpoint import CheckpointPolicy
     from rllib_abmapper.evaluation import evaluate
 
     torch.set_num_threads(1)

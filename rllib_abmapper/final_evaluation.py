@@ -344,7 +344,7 @@ def format_report(
 
 def _baseline_policy(name: str, seed: int) -> Policy:
     from rllib_abmapper.evaluation import RandomPolicy
-    from rllib_abmapper.lra_star_policy import LRAStarPolicy
+    from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
     if name == "random":
         return RandomPolicy(seed=seed)
@@ -371,7 +371,7 @@ def run_final_evaluation(
         What the JSON file holds: the checkpoint, the settings, each policy's summary and its
         per-map success rates and per-episode metrics.
     """
-    from rllib_abmapper.checkpoint_policy import CheckpointPolicy, find_module_dir
+    from rllib_abmapper.policies.checkpoint import CheckpointPolicy, find_module_dir
 
     stream = stream or sys.stdout
     seed = evaluation.seed

@@ -34,7 +34,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 #: The single RLlib agent id of `TeamMAPFEnv`.
 TEAM_AGENT_ID = "team"

@@ -10,7 +10,7 @@ from grid_helpers import RIGHT, STAY, act, pos, rc, scripted
 
 from rllib_abmapper.env.distance_fields import UNREACHABLE
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 # Agent 1 walks along row 0 to (0, 6); agent 0 finishes on (0, 3), in its way. The way around
 # is down column 0, along row 2 and up column 6: 8 moves instead of 6.

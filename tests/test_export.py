@@ -10,7 +10,7 @@ import rllib_abmapper
 from rllib_abmapper import cli
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.checkpoint_policy import CheckpointPolicy
+from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
 from rllib_abmapper.examples import deploy_onnx

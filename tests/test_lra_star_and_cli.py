@@ -9,7 +9,7 @@ from PIL import Image
 from rllib_abmapper.cli import main
 from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 
 def test_lra_star_far_above_random_on_crowded_1():

@@ -10,7 +10,7 @@ from ray.tune.registry import ENV_CREATOR, _global_registry
 import rllib_abmapper
 from rllib_abmapper import GridWorld, PerAgentMAPFEnv, TeamMAPFEnv, make_env_config
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.multi_agent_envs import TEAM_AGENT_ID
 from rllib_abmapper.registration import ENV_NAMES
 

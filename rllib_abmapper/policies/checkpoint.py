@@ -19,7 +19,7 @@ from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import settle_by_priority
-from rllib_abmapper.evaluation import episode_generators
+from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.multi_agent_envs import team_observation
 
 __all__ = ["MODULE_ID", "CheckpointPolicy", "find_module_dir"]

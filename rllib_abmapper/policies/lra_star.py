@@ -22,7 +22,7 @@ import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import settle_by_priority
-from rllib_abmapper.evaluation import episode_generators
+from rllib_abmapper.policies import episode_generators
 
 _BACKTRACK_COST = 0.5
 
