@@ -1,4 +1,4 @@
-"""The `abmapper` command line: evaluate policies, render episodes, list scenarios.
+"""The `abmapper` command line: train, evaluate, render, compare, export policies; list scenarios.
 
     abmapper evaluate --policy lra_star --scenario crowded_1 --episodes 100
     abmapper render --policy lra_star --scenario crowded_3 --out episode.gif
