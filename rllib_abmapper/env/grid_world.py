@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rllib_abmapper.env.agent_routes import AgentRoutes
+from rllib_abmapper.env.agent_status import ACTIVE, REACHED, TIMED_OUT
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
 from rllib_abmapper.env.distance_fields import shared_oracle
 from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
@@ -45,9 +46,6 @@ from rllib_abmapper.env.move_conflicts import (
 )
 from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
-
-# Agent status codes (also used by the renderer).
-ACTIVE, REACHED, TIMED_OUT = 0, 1, 2
 
 
 class StepResult(NamedTuple):

@@ -24,8 +24,12 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-AGENT_ACTIVE, AGENT_REACHED, AGENT_TIMED_OUT = 0, 1, 2
-_STATUSES = (AGENT_ACTIVE, AGENT_REACHED, AGENT_TIMED_OUT)
+# The renderer's names for the codes of `GridWorld.status` (agent_status.py defines them).
+from rllib_abmapper.env.agent_status import ACTIVE as AGENT_ACTIVE
+from rllib_abmapper.env.agent_status import REACHED as AGENT_REACHED
+from rllib_abmapper.env.agent_status import STATUSES as _STATUSES
+from rllib_abmapper.env.agent_status import TIMED_OUT as AGENT_TIMED_OUT
+
 # Drawing order among agents sharing a cell: later statuses in this tuple end up on top.
 _STATUS_DRAW_ORDER = (AGENT_TIMED_OUT, AGENT_REACHED, AGENT_ACTIVE)
 
