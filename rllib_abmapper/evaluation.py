@@ -311,7 +311,7 @@ class FrameRecorder:
 
     def __call__(self, w: GridWorld) -> None:
         """Renders the world as it is now."""
-        trails = w.obstacles.trail[: w.config.trail_length]
+        trails = w.obstacle_trail
         self.frames.append(
             render_rgb(
                 w.grid_map.obstacles,

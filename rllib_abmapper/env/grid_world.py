@@ -48,6 +48,13 @@ from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """A view of `array` that cannot be written through."""
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 class StepResult(NamedTuple):
     """What one `GridWorld.step` returns.
 
@@ -376,6 +383,42 @@ class GridWorld:
     def active(self) -> np.ndarray:
         """`(N,)` bool, agents still acting."""
         return self.status == ACTIVE
+
+    # Flat-cell views for policies: read-only, and they change as the world steps (copy to keep).
+
+    @property
+    def cells(self) -> np.ndarray:
+        """`(N,)` flat cell (`row * W + col`) of every agent now."""
+        return _read_only(self.hist[0])
+
+    @property
+    def previous_cells(self) -> np.ndarray:
+        """`(N,)` flat cell of every agent one step ago (its start at step 0)."""
+        return _read_only(self.hist[1])
+
+    @property
+    def neighbours(self) -> np.ndarray:
+        """`(H*W, A)` the cell each action leads to from each cell, -1 if blocked (`GridMap`)."""
+        return self._neighbours
+
+    @property
+    def obstacle_cells(self) -> np.ndarray:
+        """`(M,)` flat cell of every dynamic obstacle now."""
+        return _read_only(self.obstacles.pos)
+
+    @property
+    def previous_obstacle_cells(self) -> np.ndarray:
+        """`(M,)` flat cell of every dynamic obstacle one step ago, whatever `trail_length`."""
+        return _read_only(self.obstacles.trail[0])
+
+    @property
+    def obstacle_trail(self) -> np.ndarray:
+        """`(T, M)` flat cells of the obstacles in the last `T = trail_length` steps, row 0 latest."""
+        return _read_only(self.obstacles.trail[: self.config.trail_length])
+
+    def route_distance(self, cells: np.ndarray) -> np.ndarray:
+        """Moves left on each agent's route from `(N,)` or `(N, K)` cells (row i: agent i's)."""
+        return self.routes.distance(cells)
 
     def metrics(self) -> dict[str, float]:
         """Episode metrics so far (final once `episode_over`).

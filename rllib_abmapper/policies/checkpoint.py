@@ -134,8 +134,8 @@ class CheckpointPolicy:
 
     def _yield(self, world: GridWorld, actions: np.ndarray, priorities: np.ndarray) -> np.ndarray:
         """`actions` with the losers of conflicts between the team's own moves set to stay."""
-        pos = world.hist[0]
-        target = world.grid_map.neighbours(world.config.connectivity)[pos, actions]
+        pos = world.cells
+        target = world.neighbours[pos, actions]
         wants = world.active & (actions != 0) & (target >= 0)
         go = settle_by_priority(pos, target, wants, priorities, world.grid_map)
         return np.where(wants & ~go, 0, actions)

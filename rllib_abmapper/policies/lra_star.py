@@ -95,7 +95,7 @@ class LRAStarPolicy:
         """`(N,)` actions and the updated `(N,)` stay counters (`blocked_steps="own"`)."""
         gm = world.grid_map
         n = world.num_agents
-        pos = world.hist[0]
+        pos = world.cells
         active = world.active
         if self.blocked_steps == "world":
             blocked = world.waiting
@@ -103,23 +103,23 @@ class LRAStarPolicy:
         occupied = np.zeros(gm.num_cells, dtype=bool)
         blocking = active | (world.config.finished_agents == "block")
         occupied[pos[blocking]] = True
-        occupied[world.obstacles.pos] = True
+        obstacles, obstacles_before = world.obstacle_cells, world.previous_obstacle_cells
+        occupied[obstacles] = True
         # Cells the obstacles will enter if they keep their last step's direction.
-        rows, cols = gm.cell_rows[world.obstacles.pos], gm.cell_cols[world.obstacles.pos]
-        prow = rows + (rows - gm.cell_rows[world.obstacles.trail[0]])
-        pcol = cols + (cols - gm.cell_cols[world.obstacles.trail[0]])
+        rows, cols = gm.cell_rows[obstacles], gm.cell_cols[obstacles]
+        prow = rows + (rows - gm.cell_rows[obstacles_before])
+        pcol = cols + (cols - gm.cell_cols[obstacles_before])
         inside = (prow >= 0) & (prow < gm.height) & (pcol >= 0) & (pcol < gm.width)
         occupied[(prow * gm.width + pcol)[inside]] = True
 
-        neighbours = gm.neighbours(world.config.connectivity)
-        cand = neighbours[pos]  # (N, A); column 0 is staying
+        cand = world.neighbours[pos]  # (N, A); column 0 is staying
         valid = cand >= 0
         safe = np.where(valid, cand, pos[:, None])
         valid[:, 1:] &= ~occupied[safe[:, 1:]]
-        dist = world.routes.distance(safe).astype(np.float64)
+        dist = world.route_distance(safe).astype(np.float64)
         noise_width = np.minimum(self.agitation * blocked, self.max_agitation)
         score = dist + noise_width[:, None] * rng.random(cand.shape)
-        score += _BACKTRACK_COST * (cand == world.hist[1][:, None])
+        score += _BACKTRACK_COST * (cand == world.previous_cells[:, None])
         # Staying is the fallback, never preferred to an equally good free move.
         score[:, 0] += 0.25
         score[~valid] = np.inf
