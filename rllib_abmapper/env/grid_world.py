@@ -38,12 +38,7 @@ from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
 from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
-from rllib_abmapper.env.move_conflicts import (
-    contested,
-    crossed,
-    crossing_keys,
-    settle_by_priority,
-)
+from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
@@ -302,11 +297,9 @@ class GridWorld:
         act = np.where(active, actions, 0)
         target = self._neighbours[pos, act]
         if cfg.agent_conflicts == "yield":
-            wants = (act != 0) & (target >= 0)
-            go = settle_by_priority(pos, target, wants, self.rng.random(self.num_agents), gm)
-            yielded = wants & ~go
-            act = np.where(yielded, 0, act)
-            target = np.where(yielded, pos, target)
+            priority = self.rng.random(self.num_agents)
+            act = yield_moves(pos, act, self._neighbours, priority, gm)
+            target = self._neighbours[pos, act]  # a yielding agent's stay is its own cell
         moving = act != 0
         static_hit = moving & (target < 0)
         target = np.where(static_hit, pos, target)

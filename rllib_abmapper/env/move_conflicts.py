@@ -83,3 +83,39 @@ def settle_by_priority(
         np.maximum.at(block_best, block, np.where(lose, prio, -np.inf))
         moving &= ~lose | (prio == block_best[block])
     return moving
+
+
+def yield_moves(
+    cells: np.ndarray,
+    actions: np.ndarray,
+    neighbours: np.ndarray,
+    priority: np.ndarray,
+    grid_map: GridMap,
+    acting: np.ndarray | None = None,
+) -> np.ndarray:
+    """The one-step yield rule: `actions` with the units that give way set to stay (0).
+
+    Units that want to move (non-zero action onto a free cell) and whose moves conflict with each
+    other (same target cell, crossing diagonals) settle it by `priority` (`settle_by_priority`);
+    the losers stay. Moves onto static obstacles are left alone: they fail by the step rules.
+    The environment (`agent_conflicts="yield"`), LRA* and a yielding checkpoint policy all apply
+    this rule, so they yield alike.
+
+    Args:
+        cells: `(K,)` flat cells the units are on.
+        actions: `(K,)` int actions (column indices of `neighbours`; 0 is staying).
+        neighbours: `(H*W, A)` table of `GridMap.neighbours` (-1 for a blocked move).
+        priority: `(K,)` float, distinct almost surely (e.g. uniform draws).
+        grid_map: the map.
+        acting: optional `(K,)` bool, the units whose moves count (finished agents' do not);
+            the actions of the others are returned unchanged.
+
+    Returns:
+        `(K,)` actions, of the dtype of `actions`.
+    """
+    target = neighbours[cells, actions]
+    wants = (actions != 0) & (target >= 0)
+    if acting is not None:
+        wants &= acting
+    go = settle_by_priority(cells, target, wants, priority, grid_map)
+    return np.where(wants & ~go, 0, actions)

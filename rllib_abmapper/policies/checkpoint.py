@@ -18,7 +18,7 @@ import torch
 from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.move_conflicts import settle_by_priority
+from rllib_abmapper.env.move_conflicts import yield_moves
 from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.multi_agent_envs import team_observation
 
@@ -134,11 +134,9 @@ class CheckpointPolicy:
 
     def _yield(self, world: GridWorld, actions: np.ndarray, priorities: np.ndarray) -> np.ndarray:
         """`actions` with the losers of conflicts between the team's own moves set to stay."""
-        pos = world.cells
-        target = world.neighbours[pos, actions]
-        wants = world.active & (actions != 0) & (target >= 0)
-        go = settle_by_priority(pos, target, wants, priorities, world.grid_map)
-        return np.where(wants & ~go, 0, actions)
+        return yield_moves(
+            world.cells, actions, world.neighbours, priorities, world.grid_map, world.active
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         # A copy (a worker process of `evaluate`) loads the module again from its folder.

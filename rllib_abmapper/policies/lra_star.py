@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.move_conflicts import settle_by_priority
+from rllib_abmapper.env.move_conflicts import yield_moves
 from rllib_abmapper.policies import episode_generators
 
 _BACKTRACK_COST = 0.5
@@ -124,13 +124,10 @@ class LRAStarPolicy:
         score[:, 0] += 0.25
         score[~valid] = np.inf
         choice = np.argmin(score, axis=1)
-        target = safe[np.arange(n), choice]
         choice = np.where(active, choice, 0)
-        target = np.where(active, target, pos)
 
         if self.yield_to_priority:
-            moving = settle_by_priority(pos, target, choice != 0, rng.random(n), gm)
-            choice = np.where(moving, choice, 0)
+            choice = yield_moves(pos, choice, world.neighbours, rng.random(n), gm)
 
         if self.blocked_steps == "own":
             blocked = np.where(choice != 0, 0, blocked + 1)
