@@ -29,10 +29,10 @@ import time
 import numpy as np
 import torch
 
-from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
 from rllib_abmapper.multi_agent_envs import team_observation
+from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
 
 def pre_batching_act(policy: CheckpointPolicy, world: GridWorld) -> np.ndarray:

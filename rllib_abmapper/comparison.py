@@ -314,8 +314,8 @@ def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
     from ray.tune.registry import get_trainable_cls
 
     import rllib_abmapper
-    from rllib_abmapper.policies.checkpoint import CheckpointPolicy
     from rllib_abmapper.evaluation import evaluate
+    from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
     torch.set_num_threads(1)
     rllib_abmapper.register()

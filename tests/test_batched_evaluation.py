@@ -10,17 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.cli import _json_safe, main
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.evaluation import RandomPolicy, evaluate
+from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 from rllib_abmapper.policies.checkpoint import (
     DECISION_MARGIN,
     CheckpointPolicy,
     choose_actions,
 )
-from rllib_abmapper.cli import _json_safe, main
-from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.evaluation import RandomPolicy, evaluate
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
-from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 
 # crowded_1_yield.yaml's module settings; the weights are the untrained ones (what is tested
 # here is the acting loop, not the policy's quality).

@@ -10,12 +10,12 @@ import rllib_abmapper
 from rllib_abmapper import cli
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
 from rllib_abmapper.examples import deploy_onnx
 from rllib_abmapper.export import ExportedActor, example_inputs, export_actor
 from rllib_abmapper.multi_agent_envs import team_observation
+from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
 
 def module_for(n=6, channels=5, view=15, vector=5, actions=9, **model_config):

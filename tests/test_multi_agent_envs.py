@@ -10,8 +10,8 @@ from ray.tune.registry import ENV_CREATOR, _global_registry
 import rllib_abmapper
 from rllib_abmapper import GridWorld, PerAgentMAPFEnv, TeamMAPFEnv, make_env_config
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.multi_agent_envs import TEAM_AGENT_ID
+from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.registration import ENV_NAMES
 
 SCENARIOS = ["tiny", "crowded_1"]

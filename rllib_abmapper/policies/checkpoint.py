@@ -19,8 +19,8 @@ from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import yield_moves
-from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.multi_agent_envs import team_observation
+from rllib_abmapper.policies import episode_generators
 
 __all__ = ["MODULE_ID", "CheckpointPolicy", "find_module_dir"]
 
