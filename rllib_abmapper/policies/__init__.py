@@ -3,8 +3,8 @@
 A policy maps the state of a `GridWorld` to `(N,)` actions (`Policy`); one that also acts for
 several worlds in one call, with randomness drawn per episode, is a `BatchPolicy`. The classical
 baseline is `policies.lra_star.LRAStarPolicy` (numpy only), a trained module is
-`policies.checkpoint.CheckpointPolicy` (torch); they are not imported here, so that importing
-this package costs neither torch nor Ray.
+`policies.checkpoint.CheckpointPolicy` (torch); they are not imported here, so that this package
+and `lra_star` add no torch import of their own.
 """
 
 from __future__ import annotations
