@@ -35,6 +35,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--save", help="write an RLlib checkpoint here at the end")
     args = parser.parse_args(argv)
+    if args.save:
+        from rllib_abmapper.cli_checks import check_output_dir
+
+        # Before training, and absolute: RLlib reads a relative path as a URI and fails.
+        args.save = str(check_output_dir(args.save, "--save").absolute())
 
     import ray
     import torch
