@@ -37,9 +37,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.save:
         from rllib_abmapper.cli_checks import check_output_dir
+        from rllib_abmapper.env.config import ConfigError
 
-        # Before training, and absolute: RLlib reads a relative path as a URI and fails.
-        args.save = str(check_output_dir(args.save, "--save").absolute())
+        try:  # before training, and absolute: RLlib reads a relative path as a URI and fails
+            args.save = str(check_output_dir(args.save, "--save").absolute())
+        except ConfigError as err:
+            print(f"train_join_leave_grid: {err}", file=sys.stderr)
+            return 2
 
     import ray
     import torch
