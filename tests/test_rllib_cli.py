@@ -238,7 +238,8 @@ def test_file_forms_continue_one_run_then_evaluate_and_restore(tmp_path):
     )
     assert ev.returncode == 0, ev.stderr[-3000:]
     assert "on tiny" in ev.stdout and "trained on" in ev.stderr and "params.json" in ev.stderr
-    assert len(json.loads((tmp_path / "ev.json").read_text())["episodes"]) == 3
+    records = [json.loads(line) for line in (tmp_path / "ev.json").read_text().splitlines()]
+    assert sum("episode" in r for r in records) == 3  # JSON lines: header, episodes, summary
 
     # RLlib's own restore of the checkpoint `abmapper train` wrote: evaluate, then one step.
     restored = subprocess.run(
