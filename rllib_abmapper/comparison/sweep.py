@@ -1,41 +1,22 @@
-"""`abmapper compare`: the paper's comparison (methods x environments x seeds) with one command.
+"""The comparison sweep: which runs (method x environment x seed), and training each one.
 
-Every run trains one method on one environment with one seed from that method's tuned YAML
-(`tuned_examples/<method>/<env>.yaml`, `debug_tiny.yaml` for `tiny`, exceptions in
-`ENV_FILE_OVERRIDES`), its `stop:` replaced by the sweep's budget (env steps or episodes, the
-same for every method) and its `seed` by the run's. All runs are trials of one Ray Tune
-experiment, so they spread over the cores of the machine or a cluster (each trial asks for what
-its algorithm needs). After training, a trial saves a checkpoint
-and evaluates the final policy on held-out episodes with `evaluation.evaluate` and
-`checkpoint_policy.CheckpointPolicy` (the same episodes for every method), then writes
-`OUT/runs/<run id>/result.json`. A rerun with the same `--out` skips every run that has its
-result file (an interrupted run starts again from scratch).
-
-Outputs in `OUT`:
-
-* `table.md`: success rate mean +- std over seeds per environment (rows) and method (columns),
-  the paper's Table next to each cell, then the training cost in agent-steps/s;
-* `curves.png`: training success rate (last 100 episodes) against env steps (or episodes), one
-  panel per environment, one line per method with a band of +- one std over seeds;
-* `runs.csv`: one row per run.
+`plan_sweep` checks everything before Ray starts; `run_sweep` trains the runs that have no
+result file yet as trials of one Tune experiment; each trial (`train_and_evaluate`) trains,
+saves a checkpoint and evaluates it on held-out episodes.
 """
 
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
 import json
 import math
 import os
 import sys
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from rllib_abmapper.env.config import ConfigError
 
@@ -46,6 +27,8 @@ METHODS: dict[str, tuple[str, str, str]] = {
     "mapper_bicnet": ("MapperBicNet", "mapper_bicnet", "Mapper + BicNet"),
     "abmapper": ("ABMapper", "abmapper", "AB-Mapper"),
 }
+
+
 #: `--envs` name -> (tuned YAML file name, row label).
 ENVS: dict[str, tuple[str, str]] = {
     "crowded_1": ("crowded_1.yaml", "crowded I"),
@@ -54,33 +37,30 @@ ENVS: dict[str, tuple[str, str]] = {
     "non_crowded": ("non_crowded.yaml", "non-crowded"),
     "tiny": ("debug_tiny.yaml", "tiny (not in the paper)"),
 }
+
+
 #: `(method, env)` -> the file used instead of `ENVS`'s: `abmapper/crowded_1.yaml` is the quick
 #: start (yielding, re-planned routes, imitation of LRA*), not the paper's rules.
 ENV_FILE_OVERRIDES: dict[tuple[str, str], str] = {
     ("abmapper", "crowded_1"): "crowded_1_paper_rules.yaml"
 }
+
+
 PAPER_ENVS = ("crowded_1", "crowded_2", "crowded_3", "non_crowded")
-#: The paper's Table "Comparison of success rate" (percent), SPEC section 1.
-PAPER_SUCCESS: dict[str, dict[str, float]] = {
-    "crowded_1": {"mapper": 2.50, "mapper_attention": 57.06, "mapper_bicnet": 69.22, "abmapper": 81.45},
-    "crowded_2": {"mapper": 45.87, "mapper_attention": 49.34, "mapper_bicnet": 62.36, "abmapper": 88.53},
-    "crowded_3": {"mapper": 21.86, "mapper_attention": 80.29, "mapper_bicnet": 72.36, "abmapper": 89.17},
-    "non_crowded": {"mapper": 81.56, "mapper_attention": 66.49, "mapper_bicnet": 82.53, "abmapper": 85.86},
-}  # fmt: skip
+
+
 #: `--budget-unit` -> the result key the budget stops on.
 BUDGET_KEYS = {
     "env_steps": "num_env_steps_sampled_lifetime",
     "episodes": "env_runners/num_episodes_lifetime",
 }
+
+
 #: Evaluation episode k of every run uses world seed EVAL_SEED + k (disjoint from training).
 EVAL_SEED = 1_000_000
+
+
 RESULT_FILE = "result.json"
-CSV_FIELDS = (
-    "run_id", "method", "env", "seed", "budget", "budget_unit", "iterations", "env_steps",
-    "episodes", "agent_steps", "train_s", "agent_steps_per_s", "train_success_rate",
-    "eval_success_rate", "eval_success_ci95", "eval_collision_rate", "eval_extra_time",
-    "eval_episodes", "eval_actions", "eval_s",
-)  # fmt: skip
 
 
 def default_tuned_dir() -> Path:
@@ -204,7 +184,9 @@ def plan_sweep(
                     f"--tuned-dir: {path} does not exist (method {method}, env {env})"
                 )
             exps = tuned_yaml.load_experiments(path)
-            exp = dataclasses.replace(exps[0], config=with_overrides(exps[0].config, overrides))
+            exp = dataclasses.replace(
+                exps[0], config=with_dotted_overrides(exps[0].config, overrides)
+            )
             if exp.run != trainable:
                 raise ConfigError(f"{path}: run: {exp.run!r}, expected {trainable!r} for {method}")
             for seed in seed_list:
@@ -229,7 +211,7 @@ def plan_sweep(
     return Sweep(runs, budget, budget_unit, eval_episodes, greedy, Path(out).expanduser().resolve())
 
 
-def with_overrides(config: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict:
+def with_dotted_overrides(config: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict:
     """A copy of `config` with each dotted `path: value` of `overrides` set (dicts created)."""
     out = copy.deepcopy(dict(config))
     for path, value in (overrides or {}).items():
@@ -278,9 +260,6 @@ def finished_runs(sweep: Sweep) -> dict[str, dict[str, Any]]:
             )
         done[run.run_id] = result
     return done
-
-
-# --------------------------------------------------------------------------- one trial
 
 
 def _get(result: dict[str, Any], path: str, default: Any = math.nan) -> Any:
@@ -467,197 +446,3 @@ def run_sweep(sweep: Sweep, *, address: str | None = None, num_cpus: int | None 
     finally:
         ray.shutdown()
     return sum(1 for r in todo if load_result(sweep.result_path(r)) is None)
-
-
-# --------------------------------------------------------------------------- reports
-
-
-def _mean_std(values: list[float]) -> tuple[float, float, int]:
-    v = np.array([x for x in values if math.isfinite(x)], dtype=np.float64)
-    if v.size == 0:
-        return math.nan, math.nan, 0
-    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size)
-
-
-def format_table(sweep: Sweep, results: dict[str, dict[str, Any]]) -> str:
-    """The Markdown report: success table in the paper's layout, then agent-steps/s."""
-    methods = [m for m in METHODS if any(r.method == m for r in sweep.runs)]
-    envs = [e for e in ENVS if any(r.env == e for r in sweep.runs)]
-    seeds = sorted({r.seed for r in sweep.runs})
-    wall = sum(_float(r.get("train_s")) + _float(r.get("eval_s")) for r in results.values())
-    actions = "greedy" if sweep.greedy else "sampled"
-    lines = [
-        "# Comparison of success rate",
-        "",
-        (
-            f"Budget {sweep.budget} {sweep.budget_unit.replace('_', ' ')} per run, seeds "
-            f"{', '.join(map(str, seeds))}; each final policy evaluated on {sweep.eval_episodes} "
-            f"held-out episodes ({actions} actions). Cells: our success rate, mean +- std over "
-            f"seeds (n runs), and the paper's value. {len(results)} of {len(sweep.runs)} runs done; "
-            f"{wall:.0f} s of training and evaluation summed over runs."
-        ),
-        "",
-        "| env | " + " | ".join(METHODS[m][2] for m in methods) + " |",
-        "|---|" + "---|" * len(methods),
-    ]
-    for env in envs:
-        cells = []
-        for m in methods:
-            vals = [
-                100.0 * _float(results[r.run_id]["eval_success_rate"])
-                for r in sweep.runs
-                if r.method == m and r.env == env and r.run_id in results
-            ]
-            mean, std, n = _mean_std(vals)
-            paper = PAPER_SUCCESS.get(env, {}).get(m)
-            if n > 1:
-                ours = f"{mean:.1f} +- {std:.1f}% (n={n})"
-            else:  # one seed: no spread to show
-                ours = f"{mean:.1f}% (n={n})" if n else "not run"
-            cells.append(ours + (f" / paper {paper:.2f}%" if paper is not None else ""))
-        lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "## Training cost (agent-steps/s)",
-        "",
-        "Robot-steps sampled per second of training (sampling and updates), median over seeds.",
-        "",
-        "| env | " + " | ".join(METHODS[m][2] for m in methods) + " |",
-        "|---|" + "---|" * len(methods),
-    ]
-    for env in envs:
-        cells = []
-        for m in methods:
-            vals = [
-                _float(results[r.run_id]["agent_steps_per_s"])
-                for r in sweep.runs
-                if r.method == m and r.env == env and r.run_id in results
-            ]
-            vals = [v for v in vals if math.isfinite(v)]
-            cells.append(f"{np.median(vals):,.0f}" if vals else "-")
-        lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_csv(path: Path, sweep: Sweep, results: dict[str, dict[str, Any]]) -> None:
-    """One row per finished run (`CSV_FIELDS`)."""
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        for run in sweep.runs:
-            if run.run_id in results:
-                writer.writerow(results[run.run_id])
-
-
-def plot_curves(path: Path, sweep: Sweep, results: dict[str, dict[str, Any]]) -> None:
-    """Training success rate per env (panels) and method (lines, +- std band over seeds)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
-    envs = [e for e in ENVS if any(r.env == e for r in sweep.runs)]
-    x_key = "env_steps" if sweep.budget_unit == "env_steps" else "episodes"
-    grid = np.linspace(0.0, float(sweep.budget), 60)
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
-    for ax, env in zip(axes[0], envs, strict=True):
-        for m in METHODS:
-            ys = []
-            for r in sweep.runs:
-                if r.method != m or r.env != env or r.run_id not in results:
-                    continue
-                pts = [
-                    (p[x_key], p["success_rate"])
-                    for p in results[r.run_id]["curve"]
-                    if math.isfinite(_float(p.get(x_key)))
-                    and math.isfinite(_float(p.get("success_rate")))
-                ]
-                if not pts:
-                    continue
-                x, y = np.array(pts).T
-                # No value before the first finished episodes: the curve starts there.
-                ys.append(np.where(grid >= x[0], np.interp(grid, x, y), np.nan))
-            if not ys:
-                continue
-            stack = np.vstack(ys)
-            with warnings.catch_warnings():
-                # Grid points before a seed's first finished episodes hold NaN.
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(stack, axis=0)
-                std = np.nanstd(stack, axis=0)
-            line = ax.plot(grid, mean, label=f"{METHODS[m][2]} ({len(ys)} seeds)")[0]
-            ax.fill_between(
-                grid,
-                np.clip(mean - std, 0, 1),
-                np.clip(mean + std, 0, 1),
-                color=line.get_color(),
-                alpha=0.2,
-            )
-        ax.set_title(ENVS[env][1])
-        ax.set_xlabel(x_key.replace("_", " "))
-        ax.set_ylabel("success rate (last 100 episodes)")
-        ax.set_ylim(0, 1)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def write_reports(sweep: Sweep) -> dict[str, Path]:
-    """Writes `table.md`, `runs.csv` and `curves.png` from the result files in `sweep.out`."""
-    results = {
-        r.run_id: res for r in sweep.runs if (res := load_result(sweep.result_path(r))) is not None
-    }
-    sweep.out.mkdir(parents=True, exist_ok=True)
-    paths = {
-        "table": sweep.out / "table.md",
-        "csv": sweep.out / "runs.csv",
-        "curves": sweep.out / "curves.png",
-    }
-    paths["table"].write_text(format_table(sweep, results))
-    write_csv(paths["csv"], sweep, results)
-    plot_curves(paths["curves"], sweep, results)
-    return paths
-
-
-def compare(
-    methods: Sequence[str] | None,
-    envs: Sequence[str] | None,
-    seeds: Sequence[int | str] | None,
-    budget: int,
-    out: str | os.PathLike[str],
-    *,
-    budget_unit: str = "env_steps",
-    eval_episodes: int = 20,
-    greedy: bool = False,
-    tuned_dir: str | os.PathLike[str] | None = None,
-    address: str | None = None,
-    num_cpus: int | None = None,
-    overrides: Mapping[str, Any] | None = None,
-) -> int:
-    """Plans (checks), trains what is missing, writes the reports; returns failed run count."""
-    local_cpus = None if address else (num_cpus or os.cpu_count() or 1)
-    sweep = plan_sweep(
-        methods,
-        envs,
-        seeds,
-        budget,
-        out,
-        budget_unit=budget_unit,
-        eval_episodes=eval_episodes,
-        greedy=greedy,
-        tuned_dir=tuned_dir,
-        num_cpus=local_cpus,
-        overrides=overrides,
-    )
-    start = time.perf_counter()
-    failed = run_sweep(sweep, address=address, num_cpus=num_cpus)
-    paths = write_reports(sweep)
-    print(paths["table"].read_text())
-    print(
-        f"wrote {paths['table']}, {paths['csv']}, {paths['curves']} "
-        f"({time.perf_counter() - start:.0f} s wall, {failed} failed runs)",
-        flush=True,
-    )
-    return failed
