@@ -65,7 +65,7 @@ RESULT_FILE = "result.json"
 
 def default_tuned_dir() -> Path:
     """The tuned YAMLs shipped with the package (`tuned_examples/` in a checkout links here)."""
-    return Path(__file__).resolve().parent / "tuned_examples"
+    return Path(__file__).resolve().parents[1] / "tuned_examples"
 
 
 def _names(values: Sequence[str] | None, allowed: Sequence[str], flag: str) -> list[str]:
@@ -402,21 +402,12 @@ def run_sweep(sweep: Sweep, *, address: str | None = None, num_cpus: int | None 
     if not todo:
         return 0
     import ray
-    import torch
     from ray import tune
 
-    import rllib_abmapper
+    from rllib_abmapper.cluster import start_ray
 
-    torch.set_num_threads(1)
-    if address:
-        from rllib_abmapper.cluster import plugin_runtime_env
-
-        ray.init(address=address, runtime_env=plugin_runtime_env())  # workers import the plugin
-    else:
-        # "local": a fresh Ray of our own even when another `ray start` runs on this machine.
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False)
+    start_ray(address, num_cpus)
     try:
-        rllib_abmapper.register()
         specs = [
             {
                 **dataclasses.asdict(r),
