@@ -344,7 +344,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         was interrupted (Ctrl-C): it then prints the `--resume` line that continues it.
     """
     from rllib_abmapper import final_evaluation, tuned_yaml
-    from rllib_abmapper.cluster import parse_runtime_env, plugin_runtime_env
+    from rllib_abmapper.cluster import parse_runtime_env, start_ray
 
     if args.address and args.num_cpus is not None:
         raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
@@ -373,29 +373,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     storage = str(check_output_dir(args.storage_path, "--storage-path").absolute())
 
     import ray
-    import torch
 
-    import rllib_abmapper
-
-    torch.set_num_threads(1)
+    # Joining a cluster, workers on other machines import the driver's copy of the plugin.
+    start_ray(args.address, args.num_cpus, runtime_env)
     if args.address:
-        # Workers on other machines import the driver's copy of the plugin (see cluster.py).
-        ray.init(address=args.address, runtime_env=plugin_runtime_env(runtime_env))
         print(
             f"abmapper: joined the Ray cluster at {args.address}: {len(ray.nodes())} node(s), "
             f"{ray.cluster_resources().get('CPU', 0):g} CPUs; the plugin ships to its workers",
             file=sys.stderr,
         )
-    else:
-        ray.init(
-            address="local",
-            num_cpus=args.num_cpus,
-            include_dashboard=False,
-            runtime_env=runtime_env or None,
-        )
     failed = unfinished = 0
     try:
-        rllib_abmapper.register()  # names registered before this ray.init are pushed once only
         have = ray.cluster_resources().get("CPU", 0.0)
         for exp, need in zip(experiments, needs, strict=True):
             if need.get("CPU", 0.0) > have:

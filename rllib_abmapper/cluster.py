@@ -8,6 +8,9 @@ nodes only need Ray, torch and the plugin's dependencies installed (or add them 
 Settings of the user's own (`working_dir` for their code, `env_vars`, `pip`, ...) are merged in.
 
     ray.init(address="auto", runtime_env=plugin_runtime_env())
+
+`start_ray` is the one Ray start-up of the drivers (`abmapper train`, `abmapper compare`): a
+fresh local Ray or a joined cluster, then the plugin's names registered with Tune.
 """
 
 from __future__ import annotations
@@ -96,3 +99,42 @@ def plugin_runtime_env(extra: Mapping[str, Any] | None = None) -> dict[str, Any]
         modules.append(plugin_dir())
     env["py_modules"] = modules
     return env
+
+
+def start_ray(
+    address: str | None,
+    num_cpus: int | None = None,
+    runtime_env: Mapping[str, Any] | None = None,
+) -> None:
+    """Starts (or joins) Ray for a driver and registers the plugin's envs and algorithms.
+
+    Also limits this process's torch to one thread: the driver only coordinates, and the
+    machine's cores belong to the trials (each Ray worker sets its own).
+
+    Args:
+        address: a cluster to join (`auto`, `HOST:PORT`, `ray://...`); None starts a fresh
+            local Ray of our own, even when another `ray start` runs on this machine.
+        num_cpus: CPUs of the local Ray (None: all of the machine's); ignored with `address`.
+        runtime_env: the user's runtime_env (checked by `parse_runtime_env`); joining a
+            cluster adds the plugin to it (`plugin_runtime_env`) so remote workers import it.
+    """
+    import ray
+    import torch
+
+    import rllib_abmapper
+
+    torch.set_num_threads(1)
+    if address:
+        ray.init(address=address, runtime_env=plugin_runtime_env(runtime_env))
+    else:
+        ray.init(
+            address="local",
+            num_cpus=num_cpus,
+            include_dashboard=False,
+            runtime_env=dict(runtime_env) if runtime_env else None,
+        )
+    try:
+        rllib_abmapper.register()  # names registered before this ray.init are pushed once only
+    except BaseException:
+        ray.shutdown()
+        raise
