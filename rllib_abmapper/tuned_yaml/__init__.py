@@ -57,8 +57,8 @@ The package, one concern a module (lower ones first; none imports a higher one):
 
 from __future__ import annotations
 
-# `os` stays a name of this module: the docs' and tests' example of a YAML `type:` path that
-# imports but is not a class is `rllib_abmapper.tuned_yaml.os`.
+# `os` stays a name of this module: tests name `rllib_abmapper.tuned_yaml.os` as a YAML `type:`
+# path that imports but is not a class.
 import os  # noqa: F401
 
 from rllib_abmapper.tuned_yaml.algorithm_config import (
