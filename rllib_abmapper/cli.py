@@ -557,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="run a tuned YAML with Tune (replaces the removed `rllib train file.yaml`)",
         description="Runs every experiment of a tuned YAML (run:, env:, stop:, config:, ...) "
-        "with Tune, after checking the whole file. See rllib_abmapper/tuned_yaml.py.",
+        "with Tune, after checking the whole file. See rllib_abmapper/tuned_yaml/.",
     )
     tr.add_argument("file", help="the tuned YAML")
     tr.add_argument("--experiment", help="run only this experiment of the file")
