@@ -409,3 +409,27 @@ def test_cli_train_then_resume_continues_from_checkpoint(tmp_path):
     assert resumed[0][1] > iters[-1][1]  # and the lifetime env-step count
     assert "last result: iter 3" in second.stdout
     assert re.search(r"checkpoint: .*checkpoint_000002", second.stdout)
+
+
+# Written by `pickle.dumps` on main at 63ec49d, when tuned_yaml was one module: a config with a
+# `policy_mapping_fn` (RLlib checkpoints pickle it) and Tune's experiment state of a run that
+# `--resume` continues (it pickles the stopper) name these class paths.
+_PICKLED_BEFORE_THE_SPLIT = {
+    "mapping": b"\x80\x04\x95L\x00\x00\x00\x00\x00\x00\x00\x8c\x19rllib_abmapper.tuned_yaml\x94"
+    b"\x8c\x0eMapAllAgentsTo\x94\x93\x94)\x81\x94}\x94\x8c\tmodule_id\x94\x8c\x06shared\x94sb.",
+    "stopper": b"\x80\x04\x95t\x00\x00\x00\x00\x00\x00\x00\x8c\x19rllib_abmapper.tuned_yaml\x94"
+    b"\x8c\rResultStopper\x94\x93\x94)\x81\x94}\x94(\x8c\x08criteria\x94}\x94\x8c\x12"
+    b"training_iteration\x94K\x03s\x8c\x04name\x94\x8c\x03exp\x94\x8c\x07_warned\x94\x89ub.",
+}
+
+
+def test_objects_pickled_before_the_package_split_still_load():
+    import pickle
+
+    mapping = pickle.loads(_PICKLED_BEFORE_THE_SPLIT["mapping"])
+    assert isinstance(mapping, MapAllAgentsTo)
+    assert mapping("agent_3") == "shared"
+    stopper = pickle.loads(_PICKLED_BEFORE_THE_SPLIT["stopper"])
+    assert isinstance(stopper, ResultStopper)
+    assert not stopper.met({"training_iteration": 2})
+    assert stopper.met({"training_iteration": 3})
