@@ -35,9 +35,29 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
 from rllib_abmapper.lra_star_policy import LRAStarPolicy
+from rllib_abmapper.team_form import (
+    AGENT_DONES,
+    AGENT_REACHED,
+    AGENT_REWARDS,
+    EPISODE_METRICS,
+    EXPERT_ACTIONS,
+    GRID,
+    TEAM_ID,
+    VECTOR,
+    StepReturn,
+    become_team_env,
+    team_actions,
+    team_observation,
+    team_observation_space,
+    team_reset_return,
+    team_reward,
+    team_step_return,
+)
 
-#: The single RLlib agent id of `TeamMAPFEnv`.
-TEAM_AGENT_ID = "team"
+#: The single RLlib agent id of `TeamMAPFEnv` (`team_form.TEAM_ID`; kept for old imports).
+TEAM_AGENT_ID = TEAM_ID
+
+__all__ = ["TEAM_AGENT_ID", "PerAgentMAPFEnv", "TeamMAPFEnv", "team_observation"]
 
 EnvConfigLike = Mapping[str, Any] | EnvContext | None
 
@@ -55,18 +75,6 @@ def _per_copy_seed(config: EnvConfigLike) -> EnvConfigLike:
         return config
     mixed = np.random.SeedSequence([int(config["seed"]), config.worker_index, config.vector_index])
     return {**config, "seed": int(mixed.generate_state(1)[0])}
-
-
-def team_observation(
-    world: GridWorld, grid: np.ndarray, vector: np.ndarray
-) -> dict[str, np.ndarray]:
-    """The team form of a world's observations (the `TeamMAPFEnv` observation space)."""
-    return {
-        "grid": grid,
-        "vector": vector,
-        "positions": world.positions.astype(np.float32),
-        "alive": (world.status == ACTIVE).astype(np.float32),
-    }
 
 
 class _MAPFEnvBase(MultiAgentEnv):
@@ -123,24 +131,10 @@ class TeamMAPFEnv(_MAPFEnvBase):
         n, obs = world.num_agents, world.observer
         c, v = obs.num_channels, obs.size
         extent = float(max(world.grid_map.height, world.grid_map.width))
-        space = gym.spaces.Dict(
-            {
-                "grid": gym.spaces.Box(0.0, 1.0, (n, c, v, v), np.float32),
-                "vector": gym.spaces.Box(
-                    np.tile(obs.vector_low, (n, 1)).astype(np.float32),
-                    np.tile(obs.vector_high, (n, 1)).astype(np.float32),
-                    dtype=np.float32,
-                ),
-                "positions": gym.spaces.Box(0.0, extent, (n, 2), np.float32),
-                "alive": gym.spaces.Box(0.0, 1.0, (n,), np.float32),
-            }
+        space = team_observation_space(
+            n, c, v, obs.vector_low, obs.vector_high, position_bounds=(0.0, extent)
         )
-        self.observation_spaces = {TEAM_AGENT_ID: space}
-        self.action_spaces = {
-            TEAM_AGENT_ID: gym.spaces.MultiDiscrete(np.full(n, world.num_actions, np.int64))
-        }
-        self.possible_agents = [TEAM_AGENT_ID]
-        self.agents = [TEAM_AGENT_ID]
+        become_team_env(self, space, n, world.num_actions)
         self._expert: LRAStarPolicy | None = None
         if world.config.expert_actions:
             seed = world.config.seed
@@ -172,16 +166,14 @@ class TeamMAPFEnv(_MAPFEnvBase):
         self._needs_reset = False
         n = self.world.num_agents
         info = {
-            "agent_rewards": np.zeros(n, np.float32),
-            "agent_dones": np.zeros(n, bool),
-            "agent_reached": np.zeros(n, bool),
+            AGENT_REWARDS: np.zeros(n, np.float32),
+            AGENT_DONES: np.zeros(n, bool),
+            AGENT_REACHED: np.zeros(n, bool),
         }
         self._add_expert_actions(info)
-        return {TEAM_AGENT_ID: self._obs(grid, vector)}, {TEAM_AGENT_ID: info}
+        return team_reset_return(team_observation(self.world, grid, vector), info)
 
-    def step(
-        self, action_dict: Mapping[str, Any]
-    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+    def step(self, action_dict: Mapping[str, Any]) -> StepReturn:
         """Advances the world one step with one action per robot.
 
         Args:
@@ -197,55 +189,29 @@ class TeamMAPFEnv(_MAPFEnvBase):
         """
         world = self.world
         self._check_running()
-        extra = sorted(set(action_dict) - {TEAM_AGENT_ID})
-        if extra or TEAM_AGENT_ID not in action_dict:
-            raise ValueError(
-                f"actions: expected exactly one key, the team agent {TEAM_AGENT_ID!r}, holding "
-                f"({world.num_agents},) ints in 0..{world.num_actions - 1}; got keys "
-                f"{sorted(map(str, action_dict))}"
-            )
-        actions = check_actions(
-            action_dict[TEAM_AGENT_ID],
-            (world.num_agents,),
-            world.num_actions,
-            f"actions[{TEAM_AGENT_ID!r}] (team agent)",
-        )
+        actions = team_actions(action_dict, world.num_agents, world.num_actions)
         was_active = world.status == ACTIVE
         out = self._step_world(actions)
 
-        # Finished robots' rewards are 0 in the core; the mean counts only robots that acted,
-        # so the team reward does not shrink as robots arrive.
-        if self.world.config.team_reward == "sum":
-            reward = float(out.rewards.sum())
-        else:
-            reward = float(out.rewards[was_active].mean()) if was_active.any() else 0.0
+        # Finished robots' rewards are 0 in the core.
+        reward = team_reward(out.rewards, was_active, world.config.team_reward)
         info: dict[str, Any] = {
-            "agent_rewards": out.rewards.astype(np.float32),
-            "agent_dones": world.status != ACTIVE,
-            "agent_reached": world.status == REACHED,
+            AGENT_REWARDS: out.rewards.astype(np.float32),
+            AGENT_DONES: world.status != ACTIVE,
+            AGENT_REACHED: world.status == REACHED,
         }
         if world.episode_over:
-            info["episode_metrics"] = world.metrics()
+            info[EPISODE_METRICS] = world.metrics()
         self._add_expert_actions(info)
-        obs = {TEAM_AGENT_ID: self._obs(out.grid, out.vector)}
-        terminated, truncated = bool(out.terminated), bool(out.truncated)
-        return (
-            obs,
-            {TEAM_AGENT_ID: reward},
-            {TEAM_AGENT_ID: terminated, "__all__": terminated},
-            {TEAM_AGENT_ID: truncated, "__all__": truncated},
-            {TEAM_AGENT_ID: info},
-        )
-
-    def _obs(self, grid: np.ndarray, vector: np.ndarray) -> dict[str, np.ndarray]:
-        return team_observation(self.world, grid, vector)
+        obs = team_observation(world, out.grid, out.vector)
+        return team_step_return(obs, reward, bool(out.terminated), bool(out.truncated), info)
 
     def _add_expert_actions(self, info: dict[str, Any]) -> None:
         if self._expert is None:
             return
         world = self.world
         # After the last step no action is taken: zeros keep the keys of every info the same.
-        info["expert_actions"] = (
+        info[EXPERT_ACTIONS] = (
             np.zeros(world.num_agents, np.int64) if world.episode_over else self._expert.act(world)
         )
 
@@ -291,8 +257,8 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
         else:
             space = gym.spaces.Dict(
                 {
-                    "grid": gym.spaces.Box(0.0, 1.0, (c, v, v), np.float32),
-                    "vector": gym.spaces.Box(
+                    GRID: gym.spaces.Box(0.0, 1.0, (c, v, v), np.float32),
+                    VECTOR: gym.spaces.Box(
                         obs.vector_low.astype(np.float32),
                         obs.vector_high.astype(np.float32),
                         dtype=np.float32,
@@ -327,9 +293,7 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
         obs = self._obs(grid, vector, range(self.world.num_agents))
         return obs, {aid: {} for aid in self.agents}
 
-    def step(
-        self, action_dict: Mapping[str, Any]
-    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+    def step(self, action_dict: Mapping[str, Any]) -> StepReturn:
         """Advances the world one step.
 
         Args:
@@ -378,7 +342,7 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
             terminateds[aid] = bool(out.reached[i])
             # At the end of the episode, robots still on their way are cut off: truncated.
             truncateds[aid] = bool(out.timed_out[i] or (over and not out.reached[i]))
-            infos[aid] = {} if metrics is None else {"episode_metrics": dict(metrics)}
+            infos[aid] = {} if metrics is None else {EPISODE_METRICS: dict(metrics)}
         terminateds["__all__"] = bool(out.terminated)
         truncateds["__all__"] = bool(out.truncated)
         return obs, rewards, terminateds, truncateds, infos
@@ -388,4 +352,4 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
         if self.flatten:
             flat = np.concatenate([grid.reshape(grid.shape[0], -1), vector], axis=1)
             return {ids[i]: flat[i] for i in rows}
-        return {ids[i]: {"grid": grid[i], "vector": vector[i]} for i in rows}
+        return {ids[i]: {GRID: grid[i], VECTOR: vector[i]} for i in rows}

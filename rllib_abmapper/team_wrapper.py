@@ -39,12 +39,31 @@ import gymnasium as gym
 import numpy as np
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
-from rllib_abmapper.env.grid_world import check_actions
+from rllib_abmapper.team_form import (
+    AGENT_ALIVE,
+    AGENT_DONES,
+    AGENT_REWARDS,
+    ALIVE,
+    EXPERT_ACTIONS,
+    GRID,
+    POSITIONS,
+    TEAM_ID,
+    TEAM_REWARDS,
+    VECTOR,
+    StepReturn,
+    become_team_env,
+    team_actions,
+    team_observation_space,
+    team_reset_return,
+    team_reward,
+    team_step_return,
+)
 
-#: The single RLlib agent id of the wrapped env (the same as `TeamMAPFEnv`'s).
-TEAM_AGENT_ID = "team"
+#: The single RLlib agent id of the wrapped env (`team_form.TEAM_ID`; kept for old imports).
+TEAM_AGENT_ID = TEAM_ID
 IMAGE_LAYOUTS = ("auto", "chw", "hwc")
-TEAM_REWARDS = ("mean", "sum")
+
+__all__ = ["IMAGE_LAYOUTS", "TEAM_AGENT_ID", "TEAM_REWARDS", "TeamWrapper", "register_team_env"]
 
 
 def _space_of(env: MultiAgentEnv, agent_id: Any, kind: str) -> gym.Space:
@@ -142,20 +161,8 @@ class TeamWrapper(MultiAgentEnv):
         v = max(h, w)
         self._pad = ((v - h) // 2, (v - h + 1) // 2, (v - w) // 2, (v - w + 1) // 2)
         grid_bounds = (0.0, 1.0) if self._scale is not None else (-np.inf, np.inf)
-        space = gym.spaces.Dict(
-            {
-                "grid": gym.spaces.Box(*grid_bounds, (n, c, v, v), np.float32),
-                "vector": gym.spaces.Box(0.0, 1.0, (n, 1), np.float32),
-                "positions": gym.spaces.Box(-np.inf, np.inf, (n, 2), np.float32),
-                "alive": gym.spaces.Box(0.0, 1.0, (n,), np.float32),
-            }
-        )
-        self.observation_spaces = {TEAM_AGENT_ID: space}
-        self.action_spaces = {
-            TEAM_AGENT_ID: gym.spaces.MultiDiscrete(np.full(n, self.num_actions, np.int64))
-        }
-        self.possible_agents = [TEAM_AGENT_ID]
-        self.agents = [TEAM_AGENT_ID]
+        space = team_observation_space(n, c, v, np.zeros(1), np.ones(1), grid_bounds=grid_bounds)
+        become_team_env(self, space, n, self.num_actions)
         self._acting: list[Any] = []
         self._needs_reset = True
 
@@ -225,16 +232,14 @@ class TeamWrapper(MultiAgentEnv):
         self._needs_reset = False
         team_obs, alive = self._team_obs(obs, infos or {}, {}, {})
         info = {
-            "agent_rewards": np.zeros(self.team_size, np.float32),
-            "agent_dones": ~alive,
-            "agent_alive": alive,
+            AGENT_REWARDS: np.zeros(self.team_size, np.float32),
+            AGENT_DONES: ~alive,
+            AGENT_ALIVE: alive,
         }
         self._add_expert_actions(info, infos or {})
-        return {TEAM_AGENT_ID: team_obs}, {TEAM_AGENT_ID: info}
+        return team_reset_return(team_obs, info)
 
-    def step(
-        self, action_dict: Mapping[str, Any]
-    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+    def step(self, action_dict: Mapping[str, Any]) -> StepReturn:
         """Sends the acting agents' entries of the `(N,)` team action to the wrapped env.
 
         Raises:
@@ -243,17 +248,7 @@ class TeamWrapper(MultiAgentEnv):
         """
         if self._needs_reset:
             raise RuntimeError("TeamWrapper.step(): no episode is running; call reset() first")
-        if set(action_dict) != {TEAM_AGENT_ID}:
-            raise ValueError(
-                f"actions: expected exactly one key, the team agent {TEAM_AGENT_ID!r}; got keys "
-                f"{sorted(map(str, action_dict))}"
-            )
-        actions = check_actions(
-            action_dict[TEAM_AGENT_ID],
-            (self.team_size,),
-            self.num_actions,
-            f"actions[{TEAM_AGENT_ID!r}] (team agent)",
-        )
+        actions = team_actions(action_dict, self.team_size, self.num_actions)
         acting = self._acting
         slots = np.array([self._slot[aid] for aid in acting], np.int64)
         values = (actions[slots] + self.action_start).tolist()
@@ -267,11 +262,7 @@ class TeamWrapper(MultiAgentEnv):
         agent_rewards = np.zeros(self.team_size, np.float32)
         rewarded = [aid for aid in rewards if aid in self._slot]
         agent_rewards[[self._slot[aid] for aid in rewarded]] = [rewards[a] for a in rewarded]
-        acted = agent_rewards[slots] if len(slots) else agent_rewards[:0]
-        if self.team_reward == "sum":
-            reward = float(agent_rewards.sum())
-        else:
-            reward = float(acted.mean()) if len(acted) else 0.0
+        reward = team_reward(agent_rewards, slots, self.team_reward)
         dones = ~alive
         if truncated and not terminated:
             # Cut off by the end of the whole episode: bootstrap from the last observation.
@@ -281,16 +272,10 @@ class TeamWrapper(MultiAgentEnv):
                 if truncateds.get(aid, False) and not terminateds.get(aid, False)
             ]
             dones[cut] = False
-        info = {"agent_rewards": agent_rewards, "agent_dones": dones, "agent_alive": alive}
+        info = {AGENT_REWARDS: agent_rewards, AGENT_DONES: dones, AGENT_ALIVE: alive}
         self._add_expert_actions(info, infos or {})
         self._needs_reset = terminated or truncated
-        return (
-            {TEAM_AGENT_ID: team_obs},
-            {TEAM_AGENT_ID: reward},
-            {TEAM_AGENT_ID: terminated, "__all__": terminated},
-            {TEAM_AGENT_ID: truncated, "__all__": truncated},
-            {TEAM_AGENT_ID: info},
-        )
+        return team_step_return(team_obs, reward, terminated, truncated, info)
 
     def _team_obs(
         self,
@@ -342,10 +327,10 @@ class TeamWrapper(MultiAgentEnv):
                 positions[self._slot[aid]] = np.asarray(info[self.position_key], np.float32)
         return (
             {
-                "grid": grid,
-                "vector": alive[:, None].astype(np.float32),
-                "positions": positions,
-                "alive": alive.astype(np.float32),
+                GRID: grid,
+                VECTOR: alive[:, None].astype(np.float32),
+                POSITIONS: positions,
+                ALIVE: alive.astype(np.float32),
             },
             alive,
         )
@@ -371,7 +356,7 @@ class TeamWrapper(MultiAgentEnv):
                     f"{self.action_start}..{self.action_start + self.num_actions - 1}"
                 )
             labels[self._slot[aid]] = value
-        info["expert_actions"] = labels
+        info[EXPERT_ACTIONS] = labels
 
     def render(self) -> Any:
         """The wrapped env's render."""
