@@ -15,6 +15,8 @@ import torch
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.utils.annotations import override
 
+from rllib_abmapper.team_form import EPISODE_METRICS
+
 #: Episode metrics logged to RLlib's results.
 LOGGED_METRICS = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
 WINDOW = 100
@@ -24,11 +26,11 @@ def _last_episode_metrics(episode: Any) -> dict[str, float] | None:
     infos = episode.get_infos(-1)
     if not isinstance(infos, dict):
         return None
-    if "episode_metrics" in infos:  # single-agent style
-        return infos["episode_metrics"]
+    if EPISODE_METRICS in infos:  # single-agent style
+        return infos[EPISODE_METRICS]
     for info in infos.values():  # multi-agent: {agent_id: info}
-        if isinstance(info, dict) and "episode_metrics" in info:
-            return info["episode_metrics"]
+        if isinstance(info, dict) and EPISODE_METRICS in info:
+            return info[EPISODE_METRICS]
     return None
 
 

@@ -27,9 +27,10 @@ import torch
 from torch import nn
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.team_form import ALIVE, GRID, OBSERVATION_KEYS, POSITIONS, VECTOR
 
 #: Input and output names of the exported graph, in order.
-INPUT_NAMES = ("grid", "vector", "positions", "alive")
+INPUT_NAMES = OBSERVATION_KEYS
 OUTPUT_NAMES = ("logits", "actions")
 FORMATS = {".onnx": "onnx", ".pt": "torchscript"}
 
@@ -58,7 +59,7 @@ class ExportableActor(nn.Module):
         alive: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Team observation `(B, N, ...)` -> `(B, N, A)` logits and `(B, N)` greedy actions."""
-        obs = {"grid": grid, "vector": vector, "positions": positions, "alive": alive}
+        obs = {GRID: grid, VECTOR: vector, POSITIONS: positions, ALIVE: alive}
         logits = self.module.actor_logits(obs)  # (B, N, A)
         live = alive > 0.5
         actions = torch.where(live, logits.argmax(dim=-1), torch.zeros_like(live, dtype=torch.long))
@@ -69,8 +70,8 @@ def example_inputs(module: nn.Module, batch: int = 2, seed: int = 0) -> tuple[to
     """Random team observations in the module's shapes, some agents not alive (for tracing)."""
     generator = torch.Generator().manual_seed(seed)
     space = module.observation_space
-    n, c, v, _ = space["grid"].shape
-    d = space["vector"].shape[-1]
+    n, c, v, _ = space[GRID].shape
+    d = space[VECTOR].shape[-1]
     grid = torch.rand(batch, n, c, v, v, generator=generator)
     vector = torch.rand(batch, n, d, generator=generator)
     positions = torch.randint(0, 16, (batch, n, 2), generator=generator).float()
@@ -95,8 +96,8 @@ def export_actor(module: nn.Module, out: str | Path) -> dict[str, Any]:
     meta = {
         "num_agents": int(actor.num_agents),
         "num_actions": int(actor.num_actions),
-        "grid_shape": list(space["grid"].shape),
-        "vector_dim": int(space["vector"].shape[-1]),
+        "grid_shape": list(space[GRID].shape),
+        "vector_dim": int(space[VECTOR].shape[-1]),
         "inputs": list(INPUT_NAMES),
         "outputs": list(OUTPUT_NAMES),
     }

@@ -9,11 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-#: Tune registry names of the two front-ends (`config.environment("abmapper_team", ...)`).
-ENV_NAMES = {"team": "abmapper_team", "per_agent": "abmapper_per_agent"}
+from rllib_abmapper.names import ALGORITHM_NAMES, ENV_NAMES
 
-#: Tune trainable names of the algorithms (`run: ABMapper`, `Tuner("ABMapper")`).
-ALGORITHM_NAMES = ("ABMapper", "Mapper", "MapperAttention", "MapperBicNet")
+__all__ = ["ALGORITHM_NAMES", "ENV_NAMES", "make_per_agent_env", "make_team_env", "register"]
 
 
 def make_team_env(config: Any = None) -> Any:

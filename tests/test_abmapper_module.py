@@ -8,14 +8,14 @@ from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
     ABMapperTorchRLModule,
     parse_model_config,
 )
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
+from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
     PA_TD_TARGETS,
     PA_VALUE_TARGETS,
     per_agent_gae,
 )
-from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
+from rllib_abmapper.algorithms.team.team_categorical import team_categorical
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.models.agent_order import hilbert_index, sequence_order
 from rllib_abmapper.models.attention_critic import NearestAttentionCritic, nearest_neighbours

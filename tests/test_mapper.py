@@ -9,11 +9,6 @@ import torch
 from ray.rllib.core.columns import Columns
 
 import rllib_abmapper
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
-    PA_ADVANTAGES,
-    PA_MASK,
-    PA_VALUE_TARGETS,
-)
 from rllib_abmapper.algorithms.mapper import (
     MapperAttentionConfig,
     MapperBicNetConfig,
@@ -22,6 +17,11 @@ from rllib_abmapper.algorithms.mapper import (
 from rllib_abmapper.algorithms.mapper.evolution import (
     evolution_sources,
     replacement_probabilities,
+)
+from rllib_abmapper.algorithms.team.per_agent_targets import (
+    PA_ADVANTAGES,
+    PA_MASK,
+    PA_VALUE_TARGETS,
 )
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.models.per_agent import PerAgentActorCritic

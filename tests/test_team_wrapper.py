@@ -16,7 +16,7 @@ from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
 import rllib_abmapper
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import PA_EXPERT_ACTIONS, PA_MASK
+from rllib_abmapper.algorithms.team.per_agent_targets import PA_EXPERT_ACTIONS, PA_MASK
 from rllib_abmapper.examples.join_leave_grid import JoinLeaveGridEnv
 from rllib_abmapper.team_wrapper import TEAM_AGENT_ID, TeamWrapper, register_team_env
 

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import itertools
 from typing import Any
 
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
@@ -19,19 +18,21 @@ from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
     ABMapperTorchRLModule,
     parse_model_config,
 )
-from rllib_abmapper.callbacks import MAPFMetricsCallback
+from rllib_abmapper.algorithms.team.team_config import (
+    TEAM_POLICY,
+    is_lr_or_schedule,
+    map_to_team,
+    set_team_defaults,
+)
 from rllib_abmapper.env.config import ConfigError, make_env_config
-from rllib_abmapper.registration import ENV_NAMES
+from rllib_abmapper.names import ENV_NAMES
 
-#: The single RLlib agent and policy of the team env.
-TEAM_POLICY = "team"
+# TEAM_POLICY and map_to_team stay importable here: checkpoints pickle the policy mapping by
+# this module's path (`...abmapper.abmapper.map_to_team`).
+__all__ = ["ACTOR_WEIGHTS", "LOSSES", "TEAM_POLICY", "ABMapper", "ABMapperConfig", "map_to_team"]
+
 LOSSES = ("ppo", "actor_critic")
 ACTOR_WEIGHTS = ("advantage", "target")
-
-
-def map_to_team(agent_id: Any, *args: Any, **kwargs: Any) -> str:
-    """Policy mapping: every agent id of the team env runs the team policy."""
-    return TEAM_POLICY
 
 
 class ABMapperConfig(PPOConfig):
@@ -45,9 +46,7 @@ class ABMapperConfig(PPOConfig):
 
     def __init__(self, algo_class: type | None = None):
         super().__init__(algo_class=algo_class or ABMapper)
-        self.env = ENV_NAMES["team"]
-        self.multi_agent(policies={TEAM_POLICY}, policy_mapping_fn=map_to_team)
-        self.callbacks_class = MAPFMetricsCallback
+        set_team_defaults(self)
         # The paper's values; `lr` is unused (two optimizers).
         self.actor_lr = 4e-5
         self.critic_lr = 1e-4
@@ -115,11 +114,11 @@ class ABMapperConfig(PPOConfig):
             f"{name}: must be a positive number or a schedule [[0, lr0], [env_steps, lr1], ...] "
             f"(RLlib's piecewise-linear format), got {getattr(self, name)!r}"
             for name in ("actor_lr", "critic_lr")
-            if not _is_lr_or_schedule(getattr(self, name))
+            if not is_lr_or_schedule(getattr(self, name))
         )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
-        if not _is_lr_or_schedule(self.imitation_coeff, allow_zero=True):
+        if not is_lr_or_schedule(self.imitation_coeff, allow_zero=True):
             errors.append(
                 "imitation_coeff: must be a number >= 0 or a schedule [[0, c0], [env_steps, c1], "
                 f"...] (RLlib's piecewise-linear format), got {self.imitation_coeff!r}"
@@ -139,31 +138,6 @@ class ABMapperConfig(PPOConfig):
             if "z_neighbours" not in self._model_config:
                 self._model_config = {**self._model_config, "z_neighbours": env_cfg.z_neighbours}
         parse_model_config(self._model_config)
-
-
-def _is_lr_or_schedule(value: Any, allow_zero: bool = False) -> bool:
-    """A positive number, or `[[0, lr], [t1, lr1], ...]` with ascending steps, all lrs > 0.
-
-    With `allow_zero`, 0 is allowed too (a coefficient switched off, or annealed to 0).
-    """
-
-    def positive(x: Any) -> bool:
-        number = isinstance(x, int | float) and not isinstance(x, bool)
-        return number and (x >= 0 if allow_zero else x > 0)
-
-    if positive(value):
-        return True
-    if not isinstance(value, list | tuple) or not value:
-        return False
-    if not all(isinstance(p, list | tuple) and len(p) == 2 for p in value):
-        return False
-    steps = [p[0] for p in value]
-    return (
-        steps[0] == 0
-        and all(isinstance(t, int) and not isinstance(t, bool) for t in steps)
-        and all(a < b for a, b in itertools.pairwise(steps))
-        and all(positive(p[1]) for p in value)
-    )
 
 
 class ABMapper(PPO):

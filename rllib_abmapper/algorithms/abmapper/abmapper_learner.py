@@ -34,7 +34,7 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
+from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
     PA_TD_TARGETS,

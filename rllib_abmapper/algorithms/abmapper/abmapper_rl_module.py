@@ -21,7 +21,8 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from rllib_abmapper.algorithms.abmapper.team_categorical import (
+from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
+from rllib_abmapper.algorithms.team.team_categorical import (
     TeamCategoricalModule,
     team_categorical,
 )
@@ -31,8 +32,7 @@ from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
 
-#: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
-Q_VALUES = "q_values"
+__all__ = ["Q_VALUES", "ABMapperModelConfig", "ABMapperTorchRLModule", "parse_model_config"]
 
 
 class ABMapperModelConfig(BaseModel):
@@ -100,7 +100,12 @@ def _rllib_model_keys() -> set[str]:
 
 
 class ABMapperTorchRLModule(
-    TeamCategoricalModule, TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, InferenceOnlyAPI
+    TeamCategoricalModule,
+    TorchRLModule,
+    ValueFunctionAPI,
+    TargetNetworkAPI,
+    InferenceOnlyAPI,
+    TeamQCriticAPI,
 ):
     """BicNet actor + nearest-z attention critic over the agents of a team (module docstring)."""
 
@@ -160,6 +165,7 @@ class ABMapperTorchRLModule(
 
     # -- critic ------------------------------------------------------------------------------
 
+    @override(TeamQCriticAPI)
     def q_values(
         self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
     ) -> torch.Tensor:

@@ -15,6 +15,8 @@ import numpy as np
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.utils.annotations import override
 
+from rllib_abmapper.team_form import AGENT_REWARDS, EPISODE_METRICS
+
 
 class PerAgentEpisodeReturns(ConnectorV2):
     """Accumulates per-robot returns and finished episodes of the trained chunks."""
@@ -36,15 +38,15 @@ class PerAgentEpisodeReturns(ConnectorV2):
             infos = ep.get_infos()
             # infos[0] belongs to the step before the chunk (reset, or the previous chunk's end).
             rewards = [
-                np.asarray(info["agent_rewards"], dtype=np.float64)
+                np.asarray(info[AGENT_REWARDS], dtype=np.float64)
                 for info in infos[1:]
-                if isinstance(info, dict) and "agent_rewards" in info
+                if isinstance(info, dict) and AGENT_REWARDS in info
             ]
             if rewards:
                 chunk = np.sum(rewards, axis=0)
                 if self.returns is None or self.returns.shape != chunk.shape:
                     self.returns = np.zeros_like(chunk)
                 self.returns += chunk
-            if any(isinstance(i, dict) and "episode_metrics" in i for i in infos[1:]):
+            if any(isinstance(i, dict) and EPISODE_METRICS in i for i in infos[1:]):
                 self.episodes += 1
         return batch

@@ -19,12 +19,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.from_config import NotProvided
 
-from rllib_abmapper.algorithms.abmapper.abmapper import (
-    TEAM_POLICY,
-    ABMapper,
-    ABMapperConfig,
-    map_to_team,
-)
+from rllib_abmapper.algorithms.abmapper.abmapper import ABMapper, ABMapperConfig
 from rllib_abmapper.algorithms.mapper.mapper_learner import (
     MapperAttentionTorchLearner,
     MapperBicNetTorchLearner,
@@ -39,9 +34,9 @@ from rllib_abmapper.algorithms.mapper.mapper_rl_module import (
     check_model_keys,
     parse_mapper_model_config,
 )
-from rllib_abmapper.callbacks import MAPFMetricsCallback
+from rllib_abmapper.algorithms.team.team_config import set_team_defaults
 from rllib_abmapper.env.config import ConfigError, make_env_config
-from rllib_abmapper.registration import ENV_NAMES
+from rllib_abmapper.names import ENV_NAMES
 
 
 def _evolution_errors(config: Any) -> list[str]:
@@ -82,9 +77,7 @@ class MapperConfig(PPOConfig):
 
     def __init__(self, algo_class: type | None = None):
         super().__init__(algo_class=algo_class or Mapper)
-        self.env = ENV_NAMES["team"]
-        self.multi_agent(policies={TEAM_POLICY}, policy_mapping_fn=map_to_team)
-        self.callbacks_class = MAPFMetricsCallback
+        set_team_defaults(self)
         # The paper's (Liu et al. 2020) values.
         self.lr = 3e-4
         self.entropy_coeff = 0.01

@@ -26,14 +26,6 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.utils.annotations import override
 
 from rllib_abmapper.algorithms.abmapper.abmapper_learner import ABMapperTorchLearner
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
-    PA_ADVANTAGES,
-    PA_MASK,
-    PA_VALUE_TARGETS,
-    acting_mask,
-    episode_chunks,
-    per_agent_gae,
-)
 from rllib_abmapper.algorithms.mapper.episode_returns import PerAgentEpisodeReturns
 from rllib_abmapper.algorithms.mapper.evolution import (
     copy_agent_slices,
@@ -41,6 +33,14 @@ from rllib_abmapper.algorithms.mapper.evolution import (
     optimizer_state_tensors,
 )
 from rllib_abmapper.algorithms.mapper.mapper_rl_module import MapperTorchRLModule
+from rllib_abmapper.algorithms.team.per_agent_targets import (
+    PA_ADVANTAGES,
+    PA_MASK,
+    PA_VALUE_TARGETS,
+    acting_mask,
+    episode_chunks,
+    per_agent_gae,
+)
 
 EVOLUTION_STATE = "mapper_evolution"
 

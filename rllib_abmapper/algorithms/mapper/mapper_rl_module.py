@@ -26,7 +26,7 @@ from ray.rllib.utils.annotations import override
 from torch import nn
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.algorithms.abmapper.team_categorical import (
+from rllib_abmapper.algorithms.team.team_categorical import (
     TeamCategoricalModule,
     team_categorical,
 )

@@ -26,7 +26,22 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.annotations import override
 
-from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import Q_VALUES, ABMapperTorchRLModule
+from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
+from rllib_abmapper.team_form import AGENT_DONES, AGENT_REWARDS, EXPERT_ACTIONS
+
+__all__ = [
+    "PA_ADVANTAGES",
+    "PA_EXPERT_ACTIONS",
+    "PA_MASK",
+    "PA_TD_TARGETS",
+    "PA_VALUE_TARGETS",
+    "PerAgentTargets",
+    "acting_mask",
+    "episode_chunks",
+    "expert_action_rows",
+    "per_agent_gae",
+    "values_device",
+]
 
 PA_ADVANTAGES = "pa_advantages"
 PA_VALUE_TARGETS = "pa_value_targets"
@@ -105,7 +120,7 @@ def expert_action_rows(episodes: list, n: int) -> np.ndarray:
         infos = ep.get_infos()
         for t in range(len(ep)):
             info = infos[t] if t < len(infos) else {}
-            if not isinstance(info, dict) or "expert_actions" not in info:
+            if not isinstance(info, dict) or EXPERT_ACTIONS not in info:
                 if t == len(ep) - 1:
                     out.append(np.zeros(n, np.int64))
                     continue
@@ -113,7 +128,7 @@ def expert_action_rows(episodes: list, n: int) -> np.ndarray:
                     "imitation_coeff > 0 needs expert labels in infos['team']['expert_actions']: "
                     "set env_config.expert_actions: true (TeamMAPFEnv), or emit them from your env"
                 )
-            out.append(np.asarray(info["expert_actions"], dtype=np.int64))
+            out.append(np.asarray(info[EXPERT_ACTIONS], dtype=np.int64))
     return np.stack(out) if out else np.zeros((0, n), np.int64)
 
 
@@ -126,7 +141,10 @@ def acting_mask(batch: dict[str, Any]) -> torch.Tensor:
 
 
 class PerAgentTargets(ConnectorV2):
-    """Learner connector writing the per-agent columns above for every ABMapper module."""
+    """Learner connector writing the per-agent columns above for every module with a Q-critic.
+
+    Modules that do not implement `TeamQCriticAPI` are left alone.
+    """
 
     def __init__(
         self,
@@ -150,7 +168,7 @@ class PerAgentTargets(ConnectorV2):
         )
         for module_id, module_batch in batch.items():
             module = rl_module[module_id].unwrapped()
-            if not isinstance(module, ABMapperTorchRLModule):
+            if not isinstance(module, TeamQCriticAPI):
                 continue
             eps = [e for e in sa_episodes if e.module_id in (None, module_id)]
             with torch.no_grad():
@@ -216,10 +234,10 @@ def _episode_arrays(
     def field(info: Any, key: str, default: np.ndarray) -> np.ndarray:
         return np.asarray(info.get(key, default)) if isinstance(info, dict) else default
 
-    dones = np.stack([field(infos[t], "agent_dones", zeros_b) for t in range(length)])
+    dones = np.stack([field(infos[t], AGENT_DONES, zeros_b) for t in range(length)])
     rewards = np.stack(
         [
-            field(infos[t + 1], "agent_rewards", zeros_f) if t + 1 < len(infos) else zeros_f
+            field(infos[t + 1], AGENT_REWARDS, zeros_f) if t + 1 < len(infos) else zeros_f
             for t in range(length)
         ]
     ).astype(np.float32)

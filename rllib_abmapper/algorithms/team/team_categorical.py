@@ -16,6 +16,8 @@ from ray.rllib.core.distribution.torch.torch_distribution import (
     TorchDeterministic,
 )
 
+__all__ = ["TeamCategoricalModule", "team_categorical"]
+
 
 @functools.cache
 def team_categorical(num_actions: int) -> type[TorchCategorical]:

@@ -1,4 +1,5 @@
 """Writes one-iteration ABMapper and Mapper checkpoints with main's code (fixture for the move)."""
+
 import sys
 from pathlib import Path
 
@@ -13,7 +14,14 @@ torch.set_num_threads(1)
 out = Path(sys.argv[1])
 ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False)
 rllib_abmapper.register()
-small = {"encoder": "light", "critic_encoder": "light", "hidden": 8, "rnn_hidden": 4, "attention_dim": 8, "attention_heads": 1}
+small = {
+    "encoder": "light",
+    "critic_encoder": "light",
+    "hidden": 8,
+    "rnn_hidden": 4,
+    "attention_dim": 8,
+    "attention_heads": 1,
+}
 configs = {  # Mapper: 1.2 MB, left out of the fixture (its module and learner did not move)
     "abmapper": ABMapperConfig().rl_module(model_config=small),
     "mapper": MapperConfig().rl_module(model_config={"encoder": "light", "hidden": 8}),
