@@ -29,9 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.team_form import TEAM_ID
 
-#: The RLModule id `abmapper train` gives the team (`multi_agent_envs.TeamMAPFEnv`).
-MODULE_ID = "team"
+#: The RLModule id `abmapper train` gives the team (`team_form.TEAM_ID`).
+MODULE_ID = TEAM_ID
 #: Where a module sits inside an RLlib algorithm checkpoint.
 MODULES_SUBDIR = Path("learner_group", "learner", "rl_module")
 CTOR_FILE = "class_and_ctor_args.pkl"

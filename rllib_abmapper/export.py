@@ -27,12 +27,19 @@ import torch
 from torch import nn
 
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.team_form import ALIVE, GRID, OBSERVATION_KEYS, POSITIONS, VECTOR
+from rllib_abmapper.exported_actor import FORMATS, INPUT_NAMES, OUTPUT_NAMES, ExportedActor
+from rllib_abmapper.team_form import ALIVE, GRID, POSITIONS, VECTOR
 
-#: Input and output names of the exported graph, in order.
-INPUT_NAMES = OBSERVATION_KEYS
-OUTPUT_NAMES = ("logits", "actions")
-FORMATS = {".onnx": "onnx", ".pt": "torchscript"}
+__all__ = [
+    "FORMATS",
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "ExportableActor",
+    "ExportedActor",
+    "check_export",
+    "example_inputs",
+    "export_actor",
+]
 
 
 class ExportableActor(nn.Module):
@@ -147,81 +154,6 @@ def _export_onnx(
     onnx.save(model, str(out))
 
 
-def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]:
-    """Loads the actor of an `abmapper train` checkpoint (or trial/experiment folder), exports it.
-
-    Returns:
-        The shapes written, the format and the module folder read.
-    """
-    from rllib_abmapper.checkpoints import load_module
-
-    module, module_dir = load_module(checkpoint)
-    info = export_actor(module, out)
-    return {**info, "module_dir": str(module_dir)}
-
-
-class ExportedActor:
-    """Runs an exported actor (`.onnx` with onnxruntime, `.pt` with torch.jit); no Ray needed.
-
-    Args:
-        path: a file written by `export_actor`.
-        threads: CPU threads of the runtime. One by default: a team step is a small batch,
-            and on a shared 2-core machine two torch threads made 100 tiny episodes take 54 s
-            instead of 4 s.
-
-    Attributes:
-        meta: the shapes stored with the file (`num_agents`, `grid_shape`, ...).
-    """
-
-    def __init__(self, path: str | Path, threads: int = 1):
-        path = Path(path)
-        if path.suffix not in FORMATS:
-            raise ConfigError(f"exported actor: {path} must end in one of {sorted(FORMATS)}")
-        if not path.is_file():
-            raise ConfigError(f"exported actor: {path} does not exist")
-        if path.suffix == ".onnx":
-            import onnx
-            import onnxruntime
-
-            props = {
-                p.key: p.value
-                for p in onnx.load(str(path), load_external_data=False).metadata_props
-            }
-            self.meta = json.loads(props.get("abmapper", "{}"))
-            options = onnxruntime.SessionOptions()
-            options.intra_op_num_threads = options.inter_op_num_threads = threads
-            self._session = onnxruntime.InferenceSession(
-                str(path), options, providers=["CPUExecutionProvider"]
-            )
-            self._script = None
-        else:
-            torch.set_num_threads(threads)  # process-wide, as `CheckpointPolicy` does
-            extra = {"abmapper.json": ""}
-            self._script = torch.jit.load(str(path), _extra_files=extra)
-            self.meta = json.loads(extra["abmapper.json"] or "{}")
-            self._session = None
-
-    def __call__(self, obs: dict[str, Any]) -> tuple[Any, Any]:
-        """`(B, N, ...)` float32 arrays keyed like `INPUT_NAMES` -> `(B, N, A)` logits, `(B, N)`."""
-        import numpy as np
-
-        arrays = [np.ascontiguousarray(obs[name], dtype=np.float32) for name in INPUT_NAMES]
-        expected = tuple(self.meta.get("grid_shape", ()))
-        if expected and arrays[0].shape[1:] != expected:
-            raise ConfigError(
-                f"exported actor: grid of shape {arrays[0].shape[1:]} (agents, channels, view, "
-                f"view) after the batch axis; the actor was trained on {expected}"
-            )
-        if self._session is not None:
-            logits, actions = self._session.run(
-                list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, arrays, strict=True))
-            )
-            return logits, actions
-        with torch.no_grad():
-            logits, actions = self._script(*(torch.from_numpy(a) for a in arrays))
-        return logits.numpy(), actions.numpy()
-
-
 def check_export(module: nn.Module, path: str | Path, batch: int = 16) -> tuple[int, float]:
     """Compares an exported file with `module` on random team observations, some agents dead.
 
@@ -231,7 +163,7 @@ def check_export(module: nn.Module, path: str | Path, batch: int = 16) -> tuple[
     exported = ExportedActor(path)
     grid, vector, positions, alive = example_inputs(module, batch=batch, seed=1)
     with torch.no_grad():
-        obs = {"grid": grid, "vector": vector, "positions": positions, "alive": alive}
+        obs = dict(zip(INPUT_NAMES, (grid, vector, positions, alive), strict=True))
         reference = module.actor_logits(obs)
     logits, actions = exported({k: v.numpy() for k, v in obs.items()})
     live = (alive > 0.5).numpy()

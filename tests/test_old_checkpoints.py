@@ -59,3 +59,33 @@ def test_an_old_abmapper_checkpoint_restores_trains_and_acts_as_evaluate_reads_i
         assert set(step[0]) == {TEAM_ID}
     finally:
         algo.stop()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "names"),
+    [
+        (
+            "rllib_abmapper.algorithms.abmapper.per_agent_targets",
+            "rllib_abmapper.algorithms.team.per_agent_targets",
+            ["PerAgentTargets", "per_agent_gae", "PA_ADVANTAGES", "PA_MASK", "acting_mask"],
+        ),
+        (
+            "rllib_abmapper.algorithms.abmapper.team_categorical",
+            "rllib_abmapper.algorithms.team.team_categorical",
+            ["team_categorical", "TeamCategoricalModule"],
+        ),
+        (
+            "rllib_abmapper.algorithms.abmapper.abmapper",
+            "rllib_abmapper.algorithms.team.team_config",
+            ["map_to_team", "TEAM_POLICY"],
+        ),
+        ("rllib_abmapper.multi_agent_envs", "rllib_abmapper.team_form", ["team_observation"]),
+        ("rllib_abmapper.registration", "rllib_abmapper.names", ["ENV_NAMES", "ALGORITHM_NAMES"]),
+    ],
+)
+def test_old_import_paths_give_the_moved_objects(old, new, names):
+    import importlib
+
+    old_module, new_module = importlib.import_module(old), importlib.import_module(new)
+    for name in names:
+        assert getattr(old_module, name) is getattr(new_module, name), name

@@ -3,8 +3,8 @@
     abmapper export results/abmapper-debug-tiny policy.onnx
     python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 20
 
-Inference starts no Ray and calls no RLlib (importing the package still imports `ray`, whose
-Tune registry it fills): the world is the numpy core (`GridWorld`), its
+Inference imports neither Ray nor torch for an `.onnx` file (a `.pt` file needs torch): the world
+is the numpy core (`GridWorld`), its
 observations go into the team form (`team_observation`) with a batch axis of 1, and each robot
 takes the greedy action of the exported file (robots that finished get 0, which the world
 ignores).
@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.export import ExportedActor
-from rllib_abmapper.multi_agent_envs import team_observation
+from rllib_abmapper.exported_actor import ExportedActor
+from rllib_abmapper.team_form import team_observation
 
 
 def run_episodes(

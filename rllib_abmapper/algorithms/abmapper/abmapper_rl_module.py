@@ -31,6 +31,7 @@ from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAtt
 from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
+from rllib_abmapper.team_form import ALIVE, GRID, POSITIONS, VECTOR
 
 __all__ = ["Q_VALUES", "ABMapperModelConfig", "ABMapperTorchRLModule", "parse_model_config"]
 
@@ -113,8 +114,8 @@ class ABMapperTorchRLModule(
     def setup(self) -> None:
         cfg = self.abm_config = parse_model_config(self.model_config)
         spaces = self.observation_space
-        n, c, v, _ = spaces["grid"].shape
-        d = spaces["vector"].shape[-1]
+        n, c, v, _ = spaces[GRID].shape
+        d = spaces[VECTOR].shape[-1]
         self.num_agents = n
         self.num_actions = int(self.action_space.nvec[0])
         self.actor_encoder = ObservationEncoder(cfg.encoder, c, v, d, cfg.hidden)
@@ -145,11 +146,11 @@ class ABMapperTorchRLModule(
     @staticmethod
     def unpack(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """`(grid, vector, positions, alive)` of a team observation; `alive` as bool."""
-        return obs["grid"], obs["vector"], obs["positions"], obs["alive"] > 0.5
+        return obs[GRID], obs[VECTOR], obs[POSITIONS], obs[ALIVE] > 0.5
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`)."""
-        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs["grid"])
+        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs[GRID])
 
     def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the actor network, coupled across the live agents by BicNet."""

@@ -1,4 +1,9 @@
-"""Mapper (independent per-agent A2C with evolution) and the two ablations of the paper."""
+"""Mapper (independent per-agent A2C with evolution) and the two ablations of the paper.
+
+Importing it registers `Mapper`, `MapperAttention` and `MapperBicNet` with Tune.
+"""
+
+from ray.tune.registry import register_trainable
 
 from rllib_abmapper.algorithms.mapper.mapper import (
     Mapper,
@@ -17,3 +22,6 @@ __all__ = [
     "MapperBicNetConfig",
     "MapperConfig",
 ]
+
+for _algorithm in (Mapper, MapperAttention, MapperBicNet):
+    register_trainable(_algorithm.__name__, _algorithm)

@@ -33,6 +33,7 @@ from rllib_abmapper.algorithms.team.team_categorical import (
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
 from rllib_abmapper.models.per_agent import PerAgentActorCritic, per_agent_parameters
+from rllib_abmapper.team_form import GRID, VECTOR
 
 
 class MapperModelConfig(BaseModel):
@@ -86,11 +87,11 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
     @override(TorchRLModule)
     def setup(self) -> None:
         cfg = self.mapper_config = parse_mapper_model_config(self.model_config)
-        n, c, v, _ = self.observation_space["grid"].shape
+        n, c, v, _ = self.observation_space[GRID].shape
         self.num_agents = n
         self.num_actions = int(self.action_space.nvec[0])
         self.net = PerAgentActorCritic(
-            n, cfg.encoder, c, v, self.observation_space["vector"].shape[-1], cfg.hidden,
+            n, cfg.encoder, c, v, self.observation_space[VECTOR].shape[-1], cfg.hidden,
             self.num_actions,
         )  # fmt: skip
         self._dist_cls = team_categorical(self.num_actions)
@@ -98,8 +99,8 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits; agent i's from its own observation and its own weights."""
-        logits, _ = self.net(obs["grid"], obs["vector"])
-        return mask_moves(self.move_mask, logits, obs["grid"])
+        logits, _ = self.net(obs[GRID], obs[VECTOR])
+        return mask_moves(self.move_mask, logits, obs[GRID])
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
@@ -109,8 +110,8 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
     @override(TorchRLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
         obs = batch[Columns.OBS]
-        logits, values = self.net(obs["grid"], obs["vector"])
-        logits = mask_moves(self.move_mask, logits, obs["grid"])
+        logits, values = self.net(obs[GRID], obs[VECTOR])
+        logits = mask_moves(self.move_mask, logits, obs[GRID])
         return {
             Columns.ACTION_DIST_INPUTS: logits.reshape(logits.shape[0], -1),
             Columns.VF_PREDS: values,  # (B, N)
@@ -121,7 +122,7 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
         """`(B, N)` each agent's local value."""
         del embeddings
         obs = batch[Columns.OBS]
-        _, values = self.net(obs["grid"], obs["vector"])
+        _, values = self.net(obs[GRID], obs[VECTOR])
         return values
 
     def evolved_parameters(self) -> list[nn.Parameter]:
@@ -164,16 +165,16 @@ class MapperAttentionTorchRLModule(ABMapperTorchRLModule):
         # The shared actor of AB-Mapper is replaced by N independent ones.
         del self.actor_encoder, self.bicnet, self.pi
         cfg = self.abm_config
-        n, c, v, _ = self.observation_space["grid"].shape
+        n, c, v, _ = self.observation_space[GRID].shape
         self.actor = PerAgentActorCritic(
-            n, cfg.encoder, c, v, self.observation_space["vector"].shape[-1], cfg.hidden,
+            n, cfg.encoder, c, v, self.observation_space[VECTOR].shape[-1], cfg.hidden,
             self.num_actions, value_head=False,
         )  # fmt: skip
 
     @override(ABMapperTorchRLModule)
     def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits, agent i's from its own observation only."""
-        logits, _ = self.actor(obs["grid"], obs["vector"])
+        logits, _ = self.actor(obs[GRID], obs[VECTOR])
         return logits
 
     @override(ABMapperTorchRLModule)
@@ -245,7 +246,7 @@ class MapperBicNetTorchRLModule(ABMapperTorchRLModule):
         del embeddings
         obs = batch[Columns.OBS]
         trunk = self._trunk(obs, target=False)
-        probs = torch.softmax(mask_moves(self.move_mask, self.pi(trunk), obs["grid"]), dim=-1)
+        probs = torch.softmax(mask_moves(self.move_mask, self.pi(trunk), obs[GRID]), dim=-1)
         return (probs * self.q_head(trunk)).sum(-1)
 
     @override(ABMapperTorchRLModule)

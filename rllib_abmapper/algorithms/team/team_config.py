@@ -10,7 +10,6 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
-from rllib_abmapper.callbacks import MAPFMetricsCallback
 from rllib_abmapper.names import ENV_NAMES
 from rllib_abmapper.team_form import TEAM_ID
 
@@ -31,6 +30,10 @@ def set_team_defaults(config: Any) -> None:
     Args:
         config: an `AlgorithmConfig` being built (its `__init__`).
     """
+    # Imported here: the import hook (`auto_register`) may load this module while the callbacks
+    # module is itself still importing ray.rllib.
+    from rllib_abmapper.callbacks import MAPFMetricsCallback
+
     config.env = ENV_NAMES["team"]
     config.multi_agent(policies={TEAM_POLICY}, policy_mapping_fn=map_to_team)
     config.callbacks_class = MAPFMetricsCallback
