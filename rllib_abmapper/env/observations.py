@@ -40,6 +40,13 @@ from numpy.lib.stride_tricks import sliding_window_view
 from rllib_abmapper.env.grid_map import GridMap
 
 ENCODINGS = ("default", "reference")
+#: The channels of the `default` encoding (module docstring), for code that reads observations.
+DEFAULT_NUM_CHANNELS = 5
+STATIC_CHANNEL = 0
+AGENT_CHANNEL = 1
+OBSTACLE_CHANNEL = 2
+PATH_CHANNEL = 3
+SUBGOAL_CHANNEL = 4
 SUBGOAL_AHEAD = 3
 WAIT_SCALE = 10
 
@@ -70,7 +77,7 @@ class ObservationBuilder:
         self.encoding = encoding
         self.trail_length = trail_length
         self.size = 2 * radius + 1
-        self.num_channels = 5 if encoding == "default" else 3
+        self.num_channels = DEFAULT_NUM_CHANNELS if encoding == "default" else 3
         self.vector_size = 5 if encoding == "default" else 3
         #: Bounds of each vector entry, for observation spaces.
         if encoding == "default":
@@ -87,8 +94,11 @@ class ObservationBuilder:
         h, w, r = grid_map.height, grid_map.width, radius
         c = self.num_channels
         ref = encoding == "reference"
-        self._agent_ch, self._obstacle_ch = 1, 1 if ref else 2
-        self._path_ch, self._sub_ch = (2, 2) if ref else (3, 4)
+        if ref:  # agents and obstacles share channel 1, path and sub-goal channel 2
+            self._agent_ch, self._obstacle_ch, self._path_ch, self._sub_ch = 1, 1, 2, 2
+        else:
+            self._agent_ch, self._obstacle_ch = AGENT_CHANNEL, OBSTACLE_CHANNEL
+            self._path_ch, self._sub_ch = PATH_CHANNEL, SUBGOAL_CHANNEL
         self._path_value = 0.5 if ref else 1.0
         # (H+2r, W+2r, C) global layers; channel 0 starts as static + off-map.
         self._base = np.zeros((h + 2 * r, w + 2 * r, c), dtype=np.float32)

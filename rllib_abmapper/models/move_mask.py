@@ -20,6 +20,12 @@ from torch import nn
 
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_map import action_deltas
+from rllib_abmapper.env.observations import (
+    AGENT_CHANNEL,
+    DEFAULT_NUM_CHANNELS,
+    OBSTACLE_CHANNEL,
+    STATIC_CHANNEL,
+)
 
 #: Allowed values of `mask_blocked_moves`.
 MASK_MODES = ("none", "static", "occupied")
@@ -34,8 +40,8 @@ def _bool_means_static(value: Any) -> Any:
 MaskMode = Annotated[
     str, BeforeValidator(_bool_means_static), Field(pattern=f"^({'|'.join(MASK_MODES)})$")
 ]
-#: Channels of the `default` observation (`env.observations`), whose channel 0 is static.
-DEFAULT_CHANNELS = 5
+#: Channels of the `default` observation (`env.observations`), the only one the mask reads.
+DEFAULT_CHANNELS = DEFAULT_NUM_CHANNELS
 #: Logit of a masked move: large and finite, so probabilities are 0 while entropy and log-ratios
 #: stay finite.
 BLOCKED_LOGIT = -1e9
@@ -67,9 +73,11 @@ class BlockedMoveMask(nn.Module):
     def blocked(self, grid: torch.Tensor) -> torch.Tensor:
         """`(B, N, A)` bool: the move is certain to fail. `grid` is `(B, N, C, V, V)`."""
         cells = grid.flatten(3)[..., self.target_cells]  # (B, N, C, A)
-        blocked = cells[:, :, 0] > 0.5
+        blocked = cells[:, :, STATIC_CHANNEL] > 0.5
         if self.mode == "occupied":
-            blocked = blocked | (cells[:, :, 1:3] > _NOW).any(dim=2)
+            # Agents and dynamic obstacles: two adjacent channels, one slice.
+            moving = cells[:, :, AGENT_CHANNEL : OBSTACLE_CHANNEL + 1]
+            blocked = blocked | (moving > _NOW).any(dim=2)
         blocked[..., 0] = False  # staying is always possible
         return blocked
 
@@ -90,8 +98,8 @@ def build_move_mask(
         return None
     if num_channels != DEFAULT_CHANNELS:
         raise ConfigError(
-            "model_config.mask_blocked_moves needs the 'default' observation (5 channels, "
-            f"channel 0 static), got {num_channels} channels"
+            f"model_config.mask_blocked_moves needs the 'default' observation ({DEFAULT_CHANNELS} "
+            f"channels, channel {STATIC_CHANNEL} static), got {num_channels} channels"
         )
     deltas = torch.as_tensor(action_deltas(4 if num_actions == 5 else 8))
     return BlockedMoveMask(mode, deltas, view)
