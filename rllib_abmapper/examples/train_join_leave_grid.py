@@ -14,6 +14,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from rllib_abmapper.team_form import TEAM_ID
+
 #: The Tune name the wrapped env is registered under.
 ENV_NAME = "join_leave_grid_team"
 
@@ -66,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         algo = config.build_algo()
         for i in range(1, args.iters + 1):
             result = algo.train()
-            runners, learner = result["env_runners"], result["learners"]["team"]
+            runners, learner = result["env_runners"], result["learners"][TEAM_ID]
             print(
                 f"iter {i:3d}  episode return {runners.get('episode_return_mean', float('nan')):7.3f}"
                 f"  episode length {runners.get('episode_len_mean', float('nan')):5.1f}"
