@@ -2,7 +2,8 @@
 
 RLlib's new-stack EnvRunners resolve an env string only through Tune's registry or gymnasium, never
 as a class path. The env creators import the RLlib front-ends lazily; the algorithm classes must be
-registered themselves, which imports RLlib's PPO (about a second).
+registered themselves, which imports RLlib's PPO (about a second). When this happens without a
+call: `auto_register`. The names themselves: `names`.
 """
 
 from __future__ import annotations

@@ -34,12 +34,13 @@ import yaml
 
 from rllib_abmapper import cli
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.registration import ALGORITHM_NAMES, ENV_NAMES
+from rllib_abmapper.names import ALGORITHM_NAMES, ENV_NAMES
+from rllib_abmapper.team_form import TEAM_ID
 
 #: The tuned YAMLs shipped with the package; `rllib example` ids are `<folder>/<file stem>`.
 TUNED_DIR = Path(__file__).resolve().parent / "tuned_examples"
 
-MODULE_ID = "team"
+MODULE_ID = TEAM_ID
 
 #: `(option strings, nargs, why)` of historical options that are not kept.
 _NotKeptTable = tuple[tuple[tuple[str, ...], int, str], ...]

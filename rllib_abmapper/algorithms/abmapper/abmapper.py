@@ -1,7 +1,8 @@
 """`ABMapper`: the algorithm users name in a tuned YAML (`run: ABMapper`) or `Tuner("ABMapper")`.
 
-`ABMapperConfig` is a `PPOConfig` whose Python-object defaults live here: the team env, the single
-`team` policy and its mapping, the RLModule and the learner. YAMLs carry scalars only.
+`ABMapperConfig` is a `PPOConfig` whose Python-object defaults are set here: the team env, the
+single `team` policy and its mapping (`algorithms.team.team_config`, shared with Mapper), the
+RLModule and the learner. YAMLs carry scalars only.
 """
 
 from __future__ import annotations
