@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.registration import ENV_NAMES
+from rllib_abmapper.names import ENV_NAMES
 from rllib_abmapper.tuned_yaml.class_paths import _check_class_spec, _check_import_allowed
 from rllib_abmapper.tuned_yaml.search_spaces import (
     _candidates,
@@ -134,7 +134,8 @@ def resolve_trainable(run: str) -> Any:
     from ray.tune.error import TuneError
     from ray.tune.registry import get_trainable_cls
 
-    from rllib_abmapper.registration import ALGORITHM_NAMES, register
+    from rllib_abmapper.names import ALGORITHM_NAMES
+    from rllib_abmapper.registration import register
 
     if run in ALGORITHM_NAMES:
         # Tune's registry forgets names across ray.shutdown()/ray.init(); ours are re-added.
