@@ -21,7 +21,8 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from rllib_abmapper.algorithms.abmapper.team_categorical import (
+from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
+from rllib_abmapper.algorithms.team.team_categorical import (
     TeamCategoricalModule,
     team_categorical,
 )
@@ -30,9 +31,9 @@ from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAtt
 from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
+from rllib_abmapper.team_form import ALIVE, GRID, POSITIONS, VECTOR
 
-#: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
-Q_VALUES = "q_values"
+__all__ = ["Q_VALUES", "ABMapperModelConfig", "ABMapperTorchRLModule", "parse_model_config"]
 
 
 class ABMapperModelConfig(BaseModel):
@@ -100,7 +101,12 @@ def _rllib_model_keys() -> set[str]:
 
 
 class ABMapperTorchRLModule(
-    TeamCategoricalModule, TorchRLModule, ValueFunctionAPI, TargetNetworkAPI, InferenceOnlyAPI
+    TeamCategoricalModule,
+    TorchRLModule,
+    ValueFunctionAPI,
+    TargetNetworkAPI,
+    InferenceOnlyAPI,
+    TeamQCriticAPI,
 ):
     """BicNet actor + nearest-z attention critic over the agents of a team (module docstring)."""
 
@@ -108,8 +114,8 @@ class ABMapperTorchRLModule(
     def setup(self) -> None:
         cfg = self.abm_config = parse_model_config(self.model_config)
         spaces = self.observation_space
-        n, c, v, _ = spaces["grid"].shape
-        d = spaces["vector"].shape[-1]
+        n, c, v, _ = spaces[GRID].shape
+        d = spaces[VECTOR].shape[-1]
         self.num_agents = n
         self.num_actions = int(self.action_space.nvec[0])
         self.actor_encoder = ObservationEncoder(cfg.encoder, c, v, d, cfg.hidden)
@@ -140,11 +146,11 @@ class ABMapperTorchRLModule(
     @staticmethod
     def unpack(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """`(grid, vector, positions, alive)` of a team observation; `alive` as bool."""
-        return obs["grid"], obs["vector"], obs["positions"], obs["alive"] > 0.5
+        return obs[GRID], obs[VECTOR], obs[POSITIONS], obs[ALIVE] > 0.5
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`)."""
-        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs["grid"])
+        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs[GRID])
 
     def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the actor network, coupled across the live agents by BicNet."""
@@ -160,6 +166,7 @@ class ABMapperTorchRLModule(
 
     # -- critic ------------------------------------------------------------------------------
 
+    @override(TeamQCriticAPI)
     def q_values(
         self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
     ) -> torch.Tensor:
