@@ -19,8 +19,8 @@ from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import yield_moves
-from rllib_abmapper.multi_agent_envs import team_observation
 from rllib_abmapper.policies import episode_generators
+from rllib_abmapper.team_form import GRID, VECTOR, team_observation
 
 __all__ = ["MODULE_ID", "CheckpointPolicy", "find_module_dir"]
 
@@ -51,9 +51,9 @@ class CheckpointPolicy:
         self.generator = torch.Generator().manual_seed(seed)
         self.yield_to_priority = yield_to_priority
         self.rng = np.random.default_rng(seed)
-        space = self.module.observation_space["grid"]
+        space = self.module.observation_space[GRID]
         self.expected = tuple(space.shape)
-        self.vector_size = int(self.module.observation_space["vector"].shape[-1])
+        self.vector_size = int(self.module.observation_space[VECTOR].shape[-1])
 
     def check(self, world: GridWorld) -> None:
         """Raises `ConfigError` when the world's observations do not fit the module."""
