@@ -120,7 +120,6 @@ COMMANDS: dict[str, Step] = {
         expect=(r"policy lra_star on crowded_1", REPORT, r"100 episodes")
     ),
     # Usage: evaluate and render.
-    "abmapper evaluate CHECKPOINT": skip("names the command (placeholder); its forms run below"),
     "abmapper evaluate --policy lra_star --scenario crowded_3 --episodes 100 --json lra.jsonl": run(
         FEW, expect=(REPORT,), files=("lra.jsonl",)
     ),
@@ -130,25 +129,10 @@ COMMANDS: dict[str, Step] = {
         ("--episodes 500", "--episodes 4"),
         expect=(REPORT, r"4 episodes"),
     ),
-    "abmapper evaluate --policy lra_star --scenario crowded_1 --set num_agents=50 --set connectivity=4": run(
-        ("connectivity=4", "connectivity=4 --episodes 2"), expect=(r"'num_agents': 50", REPORT)
-    ),
     "abmapper render --policy lra_star --scenario crowded_1 --out episode.gif": run(
         expect=(r"wrote episode.gif: \d+ frames",), files=("episode.gif",)
     ),
     "abmapper render --scenario crowded_2 --ascii": run(expect=(r"#",)),
-    "abmapper evaluate CHECKPOINT --scenario crowded_1 --set agent_conflicts=yield --greedy": run(
-        ("CHECKPOINT", "results/abmapper-crowded-1"),
-        TINY,
-        ("--greedy", "--greedy --episodes 2"),
-        expect=(r"\(greedy actions\)", r"'agent_conflicts': 'yield'", REPORT),
-    ),
-    "abmapper evaluate CHECKPOINT --scenario crowded_1 --yield-conflicts": run(
-        ("CHECKPOINT", "results/abmapper-crowded-1"),
-        TINY,
-        ("--yield-conflicts", "--yield-conflicts --episodes 2"),
-        expect=(r"\(sampled actions, yielding\)", REPORT),
-    ),
     "abmapper evaluate CHECKPOINT --scenario crowded_1 --yield-conflicts --set route_planning=around_finished": run(
         ("CHECKPOINT", "results/abmapper-crowded-1"),
         TINY,
@@ -172,11 +156,6 @@ COMMANDS: dict[str, Step] = {
         ),
         expect=(r"iter 1 \| env steps",),
     ),
-    "rllib train --algo PPO --env abmapper_per_agent --config "
-    '\'{"env_config": {"scenario": "tiny"}}\' --stop \'{"training_iteration": 10}\' '
-    "--num-env-runners 1 --storage-path results": skip(
-        "tests/test_rllib_cli.py trains PPO on abmapper_per_agent (tiny) for one iteration"
-    ),
     "rllib evaluate results/abmapper-debug-tiny --episodes 100 --out eval.json": run(
         ("results/", "results_rllib/"), FEW, expect=(REPORT,), files=("eval.json",)
     ),
@@ -188,57 +167,32 @@ COMMANDS: dict[str, Step] = {
     ),
     "python -m rllib_abmapper.rllib_cli": skip("names the module; `rllib` runs it above"),
     # AB-Mapper: train, resume, evaluate, render.
-    "abmapper train ... --resume": skip(
-        "the line an interrupted train prints; tests/test_train_faults.py runs it as printed"
+    "abmapper COMMAND --help": skip("names the help of every command (placeholder)"),
+    "for m in 100 101 102 103 104; do abmapper evaluate CHECKPOINT --scenario S --episodes 100 "
+    "--seed 50000 --set map_seed=$m --set route_planning=around_finished --yield-conflicts; done": skip(
+        "a template (S, CHECKPOINT); the quick start's final evaluation prints such lines and "
+        "the quick-start step runs them"
     ),
-    "abmapper train FILE.yaml": skip("names the command (placeholder); its forms run below"),
+    "for m in 100 101 102 103 104; do abmapper evaluate --policy lra_star --scenario S "
+    "--episodes 100 --seed 50000 --set map_seed=$m --set route_planning=around_finished; done": skip(
+        "a template (S); the quick start's final evaluation prints such lines and the "
+        "quick-start step runs them"
+    ),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
         ONE_ITER, expect=(TRAIN_PROGRESS,)
     ),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results --resume --stop-iters 30": run(
         ("--stop-iters 30", "--stop-iters 2"), expect=(r"iter 2 \| env steps",)
     ),
-    "abmapper evaluate results/abmapper-debug-tiny --scenario tiny --episodes 100 --sample": run(
-        FEW, expect=(REPORT,)
-    ),
-    "abmapper render results/abmapper-debug-tiny --scenario tiny --out learned.gif": run(
-        expect=(r"wrote learned.gif",), files=("learned.gif",)
-    ),
-    "abmapper train tuned_examples/abmapper/crowded_1_yield.yaml --storage-path results": run(
-        ONE_ITER, expect=(TRAIN_PROGRESS,)
-    ),
-    "abmapper evaluate results/abmapper-crowded-1-yield --scenario crowded_1 --yield-conflicts": run(
-        TINY,
-        ("--yield-conflicts", "--yield-conflicts --episodes 2"),
-        expect=(r"yielding\)", REPORT),
-    ),
-    "abmapper evaluate CHECKPOINT --scenario S --episodes 100 --seed 50000 --set map_seed=M "
-    "[--set agent_conflicts=yield] [--greedy]": skip(
-        "a template (S, M, optional flags); the quick start's final evaluation prints and runs "
-        "its instances"
-    ),
-    "abmapper evaluate --yield-conflicts": skip("names the flag; its commands run above"),
-    "abmapper evaluate CHECKPOINT --greedy": skip("a template; the greedy command above runs"),
     # Comparing methods.
-    "abmapper compare --methods mapper mapper_attention mapper_bicnet abmapper --envs crowded_1 "
-    "crowded_2 crowded_3 non_crowded --seeds 0 1 2 --budget 200000 --out compare_results": skip(
-        "the paper's comparison, hours; the same command on tiny (next) runs"
-    ),
     "abmapper compare --methods mapper abmapper --envs tiny --seeds 0 --budget 2048 "
     "--eval-episodes 5 --out compare_tiny": run(
         ("--budget 2048 --eval-episodes 5", "--budget 256 --eval-episodes 2"),
         files=("compare_tiny/table.md", "compare_tiny/curves.png", "compare_tiny/runs.csv"),
     ),
-    "abmapper compare --envs crowded_1 crowded_2 crowded_3 non_crowded --seeds 0 1 --budget 12288 "
-    "--eval-episodes 20 --config model_config.mask_blocked_moves=none": skip(
-        "3.4 hours of training; tests/test_compare.py runs --config on tiny"
-    ),
     # Searching hyperparameters, cluster.
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results": skip(
         "8 trials, about an hour; tests/test_tune_search.py runs an ASHA search end to end"
-    ),
-    "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --num-samples 2 --stop-iters 2": skip(
-        "writes to ~/ray_results; tests/test_tune_search.py runs a search end to end"
     ),
     "abmapper train tuned_examples/abmapper/crowded_1.yaml --address auto --num-env-runners 8": skip(
         "needs a running Ray cluster (`ray start`); tests/test_cluster.py trains on one"
@@ -254,9 +208,6 @@ COMMANDS: dict[str, Step] = {
     ),
     "python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 100": run(
         FEW, expect=(r"policy.onnx on tiny: 2 episodes, success rate [\d.]+",), needs="policy.onnx"
-    ),
-    "abmapper train tuned_examples/abmapper/debug_tiny.yaml": skip(
-        "names the training of the AB-Mapper block's first command, which runs (with results/)"
     ),
     "abmapper scenarios": run(expect=tuple(rf"\n?{name}\s+\d+ agents" for name in SCENARIOS)),
 }
