@@ -11,6 +11,9 @@
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
 first episode, and an error names the field and what is allowed.
+
+Longer than 500 lines on purpose: one argparse tree for every command, each command's body a short
+function beside its parser; the work itself lives in the modules they call.
 """
 
 from __future__ import annotations

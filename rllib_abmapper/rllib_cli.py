@@ -14,6 +14,9 @@ same. `train --algo` writes the experiment it builds as a tuned YAML beside the 
 (`STORAGE_PATH/NAME.yaml`) and trains that file. Historical options that have no meaning on
 RLlib 2.60's new API stack are declared, so each gets a one-line error saying why instead of an
 unknown-option usage dump; `--help` of each subcommand lists them.
+
+Longer than 500 lines on purpose: it declares the historical options one by one (kept, mapped or
+refused with a reason), which is most of its length; the work is `abmapper`'s.
 """
 
 from __future__ import annotations

@@ -21,6 +21,9 @@ other (same target cell, crossing diagonals) settle it before the move by a rand
 each step: the winner moves on, the others stay (and are rewarded as staying, without a collision).
 This is the one-step reservation a prioritised execution layer gives real robots; moves into
 cells units hold stay failures.
+
+Longer than 500 lines on purpose: `step` reads as the rule list above, with the read-only views
+the policies use beside it.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ starts and goals as `(N, 2)` int64 arrays of `(row, col)`. Every malformed input
 The YAML reader uses a `yaml.SafeLoader` subclass that understands exactly one extra tag,
 `!!python/tuple` (the authors' files write obstacles that way); every other Python tag is refused,
 so loading a map can never run code.
+
+Longer than 500 lines on purpose: one concept, three small parsers and their writers, sharing the
+error type and the size checks.
 """
 
 from __future__ import annotations
