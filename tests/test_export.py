@@ -3,12 +3,9 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-import ray
 import torch
 
-import rllib_abmapper
 from rllib_abmapper import cli
-from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
 from rllib_abmapper.checkpoint_policy import CheckpointPolicy
 from rllib_abmapper.env.config import ConfigError
@@ -96,35 +93,6 @@ def test_export_errors_name_the_problem(tmp_path):
 
 
 # -- a real checkpoint ---------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    torch.set_num_threads(1)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    rllib_abmapper.register()
-    # debug_tiny.yaml's settings with a smaller batch: one real iteration, then RLlib's save.
-    config = (
-        ABMapperConfig()
-        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=4)
-        .training(
-            actor_lr=3e-4,
-            critic_lr=1e-3,
-            train_batch_size_per_learner=256,
-            minibatch_size=128,
-            num_epochs=1,
-        )
-        .debugging(seed=1)
-    )
-    algo = config.build_algo()
-    try:
-        algo.train()
-        path = algo.save(str(tmp_path_factory.mktemp("ckpt"))).checkpoint.path
-    finally:
-        algo.stop()
-        ray.shutdown()
-    return path
 
 
 @pytest.mark.slow

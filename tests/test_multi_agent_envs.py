@@ -408,20 +408,6 @@ def test_registered_with_tune():
 # Real RLlib
 
 
-@pytest.fixture(scope="module")
-def ray_session():
-    import ray
-    import torch
-
-    torch.set_num_threads(1)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    # Tune pushes registered names to the cluster only once per process; re-register in case an
-    # earlier session in this process already consumed them.
-    rllib_abmapper.register()
-    yield ray
-    ray.shutdown()
-
-
 @pytest.mark.slow
 def test_stock_ppo_trains_on_per_agent_env(ray_session):
     from ray.rllib.algorithms.ppo import PPOConfig

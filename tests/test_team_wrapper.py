@@ -6,7 +6,6 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-import ray
 import torch
 from pettingzoo.test import parallel_api_test
 from ray.rllib.core.columns import Columns
@@ -14,7 +13,6 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
-import rllib_abmapper
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.algorithms.abmapper.per_agent_targets import PA_EXPERT_ACTIONS, PA_MASK
 from rllib_abmapper.examples.join_leave_grid import JoinLeaveGridEnv
@@ -305,11 +303,7 @@ def test_missing_or_bad_expert_labels_are_named():
 
 
 @pytest.fixture(scope="module")
-def ray_session():
-    torch.set_num_threads(1)
-    # "local": a Ray of our own, even when another cluster runs on this machine.
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    rllib_abmapper.register()
+def ray_session(ray_session):
     register_team_env(
         "join_leave_grid_team", lambda cfg: ParallelPettingZooEnv(JoinLeaveGridEnv(**cfg))
     )
@@ -318,8 +312,7 @@ def ray_session():
         lambda cfg: ParallelPettingZooEnv(LabelledJoinLeaveGridEnv(**cfg)),
         expert_key="expert",
     )
-    yield
-    ray.shutdown()
+    return ray_session
 
 
 def wrapped_config(env_name, **training):

@@ -10,7 +10,7 @@ from ray.tune.registry import get_trainable_cls
 import rllib_abmapper
 from rllib_abmapper import tuned_yaml
 
-TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"
+TUNED = Path(__file__).resolve().parents[2] / "tuned_examples"
 METHODS = ["abmapper", "mapper", "mapper_attention", "mapper_bicnet"]
 
 

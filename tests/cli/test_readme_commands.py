@@ -42,7 +42,7 @@ import yaml
 
 from rllib_abmapper.env.config import SCENARIOS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 SETUP = 'python3 -m venv .venv && .venv/bin/pip install torch==2.13.0 && .venv/bin/pip install -e ".[dev]" && '
 SHORT_CONFIG = {
@@ -175,7 +175,7 @@ COMMANDS: dict[str, Step] = {
     "rllib train --algo PPO --env abmapper_per_agent --config "
     '\'{"env_config": {"scenario": "tiny"}}\' --stop \'{"training_iteration": 10}\' '
     "--num-env-runners 1 --storage-path results": skip(
-        "tests/test_rllib_cli.py trains PPO on abmapper_per_agent (tiny) for one iteration"
+        "tests/cli/test_rllib_cli.py trains PPO on abmapper_per_agent (tiny) for one iteration"
     ),
     "rllib evaluate results/abmapper-debug-tiny --episodes 100 --out eval.json": run(
         ("results/", "results_rllib/"), FEW, expect=(REPORT,), files=("eval.json",)
@@ -189,7 +189,7 @@ COMMANDS: dict[str, Step] = {
     "python -m rllib_abmapper.rllib_cli": skip("names the module; `rllib` runs it above"),
     # AB-Mapper: train, resume, evaluate, render.
     "abmapper train ... --resume": skip(
-        "the line an interrupted train prints; tests/test_train_faults.py runs it as printed"
+        "the line an interrupted train prints; tests/tuned_yaml/test_train_faults.py runs it as printed"
     ),
     "abmapper train FILE.yaml": skip("names the command (placeholder); its forms run below"),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
@@ -231,14 +231,14 @@ COMMANDS: dict[str, Step] = {
     ),
     "abmapper compare --envs crowded_1 crowded_2 crowded_3 non_crowded --seeds 0 1 --budget 12288 "
     "--eval-episodes 20 --config model_config.mask_blocked_moves=none": skip(
-        "3.4 hours of training; tests/test_compare.py runs --config on tiny"
+        "3.4 hours of training; tests/comparison/test_compare.py runs --config on tiny"
     ),
     # Searching hyperparameters, cluster.
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results": skip(
-        "8 trials, about an hour; tests/test_tune_search.py runs an ASHA search end to end"
+        "8 trials, about an hour; tests/tuned_yaml/test_tune_search.py runs an ASHA search end to end"
     ),
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --num-samples 2 --stop-iters 2": skip(
-        "writes to ~/ray_results; tests/test_tune_search.py runs a search end to end"
+        "writes to ~/ray_results; tests/tuned_yaml/test_tune_search.py runs a search end to end"
     ),
     "abmapper train tuned_examples/abmapper/crowded_1.yaml --address auto --num-env-runners 8": skip(
         "needs a running Ray cluster (`ray start`); tests/test_cluster.py trains on one"
@@ -320,7 +320,7 @@ def test_every_readme_command_has_an_entry():
     commands = readme_commands(README.read_text(encoding="utf-8"))
     missing = [c for c in commands if c not in COMMANDS]
     assert not missing, (
-        "README commands without an entry in tests/test_readme_commands.py COMMANDS (add how "
+        "README commands without an entry in tests/cli/test_readme_commands.py COMMANDS (add how "
         "to shorten and check each, or why it cannot run here):\n" + "\n".join(missing)
     )
     stale = [c for c in COMMANDS if c not in commands]

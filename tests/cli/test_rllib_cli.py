@@ -15,7 +15,7 @@ from rllib_abmapper import cli, rllib_cli
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.tuned_yaml import load_experiments
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TINY_YAML = ROOT / "tuned_examples" / "abmapper" / "debug_tiny.yaml"
 RLLIB = Path(sys.executable).parent / "rllib"  # the console script of this environment
 

@@ -9,7 +9,7 @@ import pytest
 from rllib_abmapper.registration import ALGORITHM_NAMES
 from rllib_abmapper.tuned_yaml import check_trials, load_experiments
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TUNED = sorted((ROOT / "tuned_examples").rglob("*.yaml"))
 
 

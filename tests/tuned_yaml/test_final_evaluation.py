@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_export import tiny_checkpoint  # noqa: F401  (a pytest fixture)
 
 from rllib_abmapper import cli, tuned_yaml
 from rllib_abmapper.env.config import ConfigError
@@ -23,7 +22,7 @@ from rllib_abmapper.final_evaluation import (
     run_final_evaluations,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 QUICK_START = ROOT / "tuned_examples" / "abmapper" / "crowded_1.yaml"
 
 
@@ -166,7 +165,7 @@ def _success_rate(stdout: str) -> float:
 
 @pytest.mark.slow
 def test_printed_commands_rerun_each_map_and_results_are_written_map_by_map(
-    tiny_checkpoint,  # noqa: F811
+    tiny_checkpoint,
     tmp_path,
     capsys,
 ):

@@ -22,7 +22,7 @@ from rllib_abmapper.tuned_yaml import (
     with_overrides,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SEARCH_YAML = ROOT / "tuned_examples" / "abmapper" / "search_crowded_1.yaml"
 
 

@@ -28,7 +28,7 @@ from rllib_abmapper.tuned_yaml import (
     with_overrides,
 )
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parent.parent / "data"
 
 # The multi-agent lines every per-agent experiment needs with stock PPO.
 SHARED = {

@@ -1,23 +1,12 @@
 """AB-Mapper through real RLlib: EnvRunners, Learner, connectors; and a learning test."""
 
 import pytest
-import ray
 import torch
 
-import rllib_abmapper
 from rllib_abmapper.algorithms.abmapper import ABMapperConfig
 from rllib_abmapper.env.config import ConfigError
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    torch.set_num_threads(1)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    rllib_abmapper.register()
-    yield
-    ray.shutdown()
 
 
 def tiny_config(seed=1):

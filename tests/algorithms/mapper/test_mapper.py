@@ -4,11 +4,9 @@ import math
 
 import numpy as np
 import pytest
-import ray
 import torch
 from ray.rllib.core.columns import Columns
 
-import rllib_abmapper
 from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
     PA_ADVANTAGES,
     PA_MASK,
@@ -241,15 +239,6 @@ def test_bad_settings_are_rejected_with_the_field():
 
 
 # ------------------------------------------------------------------ real RLlib training
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    torch.set_num_threads(1)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    rllib_abmapper.register()
-    yield
-    ray.shutdown()
 
 
 @pytest.mark.slow

@@ -1,0 +1,50 @@
+import json
+import subprocess
+import sys
+
+from PIL import Image
+
+from rllib_abmapper.cli import main
+
+
+def test_cli_evaluate_writes_json(tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    rc = main(["evaluate", "--scenario", "tiny", "--episodes", "3", "--json", str(out)])
+    assert rc == 0
+    assert "success_rate" in capsys.readouterr().out
+    lines = [json.loads(line) for line in out.read_text().splitlines()]  # JSON lines
+    assert [r["episode"] for r in lines if "episode" in r] == [0, 1, 2]
+    assert set(lines[-1]["summary"]) >= {"success_rate", "collision_rate", "extra_time"}
+
+
+def test_cli_render_writes_gif(tmp_path):
+    gif = tmp_path / "sub" / "episode.gif"
+    rc = main(["render", "--scenario", "tiny", "--out", str(gif), "--cell-px", "6"])
+    assert rc == 0
+    with Image.open(gif) as im:
+        assert im.n_frames > 1
+        assert im.size == (9 * 6, 9 * 6)
+
+
+def test_cli_rejects_typo_with_hint(capsys):
+    rc = main(["evaluate", "--scenario", "tiny", "--episodes", "1", "--set", "num_agent=3"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "num_agent" in err and "did you mean 'num_agents'" in err
+
+
+def test_cli_rejects_impossible_scenario(capsys):
+    rc = main(["evaluate", "--scenario", "tiny", "--set", "num_agents=500"])
+    assert rc == 2
+    assert "num_agents" in capsys.readouterr().err
+
+
+def test_console_script_installed():
+    out = subprocess.run(
+        [sys.executable, "-m", "rllib_abmapper.cli", "scenarios"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    for name in ("crowded_1", "crowded_2", "crowded_3", "non_crowded"):
+        assert name in out.stdout
