@@ -1,4 +1,4 @@
-# Typos the loader must catch before Ray starts (tests/test_tuned_yaml.py).
+# Typos the loader must catch before Ray starts (tests/tuned_yaml/test_tuned_yaml.py).
 typos:
   run: PPO
   env: abmapper_per_agent

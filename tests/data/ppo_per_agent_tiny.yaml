@@ -1,5 +1,5 @@
 # Stock PPO on the per-agent front-end, one module shared by every robot: the end-to-end test of
-# `abmapper train` (tests/test_tuned_yaml.py). A YAML cannot hold a Python function, so the
+# `abmapper train` (tests/tuned_yaml/test_tuned_yaml.py). A YAML cannot hold a Python function, so the
 # policy mapping is RLlib's YAML form {type: CallableClass, **kwargs}.
 ppo-per-agent-tiny:
   run: PPO

@@ -1,4 +1,4 @@
-# Search spaces at the top of config and nested (tests/test_tuned_yaml.py).
+# Search spaces at the top of config and nested (tests/tuned_yaml/test_tuned_yaml.py).
 search:
   run: PPO
   env: abmapper_per_agent

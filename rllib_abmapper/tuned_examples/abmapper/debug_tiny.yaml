@@ -1,6 +1,6 @@
 # Expect: env_runners/success_rate >= 0.9 after 16 iterations (16k env steps, 64k agent-steps),
 # about 1 minute on a 2-core CPU machine (measured, seeds 1-3: 0.90-0.94; random play 0.11-0.18).
-# The learning test (tests/test_abmapper_training.py) runs the same settings.
+# The learning test (tests/algorithms/abmapper/test_abmapper_training.py) runs the same settings.
 #   abmapper train tuned_examples/abmapper/debug_tiny.yaml
 abmapper-debug-tiny:
   run: ABMapper
