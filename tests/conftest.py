@@ -6,6 +6,10 @@ need none of them (the env core, the models) imports no Ray.
 
 import pytest
 
+# Files the tests read, not tests: `--doctest-modules` would import (and so run) the script in
+# tests/data that wrote the old checkpoint.
+collect_ignore = ["data"]
+
 
 @pytest.fixture(scope="module")
 def ray_session():

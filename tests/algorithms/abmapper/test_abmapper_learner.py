@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from rllib_abmapper.algorithms.abmapper.abmapper_learner import abmapper_losses, soft_update
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import (
+from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
     PA_TD_TARGETS,

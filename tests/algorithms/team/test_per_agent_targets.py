@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rllib_abmapper.algorithms.abmapper.per_agent_targets import per_agent_gae
+from rllib_abmapper.algorithms.team.per_agent_targets import per_agent_gae
 
 
 def test_per_agent_gae_by_hand():

@@ -1,6 +1,6 @@
 import torch
 
-from rllib_abmapper.algorithms.abmapper.team_categorical import team_categorical
+from rllib_abmapper.algorithms.team.team_categorical import team_categorical
 
 
 def test_team_categorical_sums_over_agents_and_argmax():
