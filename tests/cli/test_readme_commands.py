@@ -42,7 +42,7 @@ import yaml
 
 from rllib_abmapper.env.config import SCENARIOS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 SETUP = 'python3 -m venv .venv && .venv/bin/pip install torch==2.13.0 && .venv/bin/pip install -e ".[dev]" && '
 SHORT_CONFIG = {
@@ -192,7 +192,7 @@ COMMANDS: dict[str, Step] = {
     ),
     # Searching hyperparameters, cluster.
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results": skip(
-        "8 trials, about an hour; tests/test_tune_search.py runs an ASHA search end to end"
+        "8 trials, about an hour; tests/tuned_yaml/test_tune_search.py runs an ASHA search end to end"
     ),
     "abmapper train tuned_examples/abmapper/crowded_1.yaml --address auto --num-env-runners 8": skip(
         "needs a running Ray cluster (`ray start`); tests/test_cluster.py trains on one"
@@ -271,7 +271,7 @@ def test_every_readme_command_has_an_entry():
     commands = readme_commands(README.read_text(encoding="utf-8"))
     missing = [c for c in commands if c not in COMMANDS]
     assert not missing, (
-        "README commands without an entry in tests/test_readme_commands.py COMMANDS (add how "
+        "README commands without an entry in tests/cli/test_readme_commands.py COMMANDS (add how "
         "to shorten and check each, or why it cannot run here):\n" + "\n".join(missing)
     )
     stale = [c for c in COMMANDS if c not in commands]
