@@ -24,7 +24,7 @@ import math
 import os
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 import yaml
@@ -618,11 +618,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `abmapper` console script."""
+def run_command(command: Callable[[], int]) -> int:
+    """Runs one command of a console script (`abmapper`, `rllib`) and returns its exit code.
+
+    Bad input is one line `abmapper: ...` (exit code 2); a reader that left early is no error
+    message either (exit code 1).
+    """
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.func(args))
+        return int(command())
     except ConfigError as err:
         print(f"abmapper: {err}", file=sys.stderr)
         return 2
@@ -631,6 +634,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Python flushes stdout at exit (the recipe of Python's `signal` docs).
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `abmapper` console script."""
+
+    def command() -> int:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args))
+
+    return run_command(command)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
-import os
 import re
 import shlex
 import sys
@@ -663,7 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `rllib` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
+
+    def command() -> int:
         others = other_rllib_scripts()
         if others:
             # pip writes console scripts without checking names: say whose `rllib` this is.
@@ -678,13 +678,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "evaluate":
             return cmd_evaluate(args)
         return cmd_example(args)
-    except ConfigError as err:
-        print(f"abmapper: {err}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:
-        # `rllib example list | head`: the reader is gone; Python's flush at exit would fail too.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 1
+
+    # `rllib example list | head`: the same one-line errors and quiet closed pipe as `abmapper`.
+    return cli.run_command(command)
 
 
 if __name__ == "__main__":
