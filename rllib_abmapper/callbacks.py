@@ -3,7 +3,9 @@
 The team and per-agent envs put `GridWorld.metrics()` into the last step's infos
 (`episode_metrics`). Logged per EnvRunner with a window of 100 episodes (the paper's "success
 rate over the last 100 episodes"), they reach results as `env_runners/success_rate`,
-`env_runners/collision_rate`, `env_runners/extra_time`, ... and Tune's CSV/TensorBoard logs.
+`env_runners/collision_rate`, `env_runners/extra_time`, ... and Tune's CSV/TensorBoard logs;
+lifelong episodes (`tasks: lifelong`) give `env_runners/throughput` and `goals_per_agent` instead
+of the one-shot metrics.
 """
 
 from __future__ import annotations
@@ -17,8 +19,16 @@ from ray.rllib.utils.annotations import override
 
 from rllib_abmapper.team_form import EPISODE_METRICS
 
-#: Episode metrics logged to RLlib's results.
-LOGGED_METRICS = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
+#: Episode metrics logged to RLlib's results (the last two of lifelong tasks only).
+LOGGED_METRICS = (
+    "success_rate",
+    "collision_rate",
+    "extra_time",
+    "makespan",
+    "sum_of_costs",
+    "throughput",
+    "goals_per_agent",
+)
 WINDOW = 100
 
 

@@ -264,7 +264,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             out.close()
     print(f"{label} on {args.scenario} ({env_config})")
     print(report.format())
-    print(f"throughput: {report.agent_steps / max(report.seconds, 1e-9):,.0f} agent-steps/s")
+    # "speed", not "throughput": lifelong tasks report throughput as goals per step.
+    print(f"speed: {report.agent_steps / max(report.seconds, 1e-9):,.0f} agent-steps/s")
     if args.gif:
         _render(env_config, policy, args.seed, args.gif, args.cell_px)
     return 0
@@ -275,7 +276,12 @@ def _render(env_config: dict[str, Any], policy: Any, seed: int, out: str, cell_p
     recorder = FrameRecorder(cell_px=cell_px)
     metrics, _ = run_episode(world, policy, seed, on_step=recorder)
     write_gif(recorder.frames, out)
-    print(f"wrote {out}: {len(recorder.frames)} frames, success rate {metrics['success_rate']:.3f}")
+    score = (
+        f"throughput {metrics['throughput']:.3f} goals/step"
+        if "throughput" in metrics
+        else f"success rate {metrics['success_rate']:.3f}"
+    )
+    print(f"wrote {out}: {len(recorder.frames)} frames, {score}")
 
 
 def cmd_render(args: argparse.Namespace) -> int:

@@ -35,8 +35,17 @@ from rllib_abmapper.env.rendering import render_rgb
 # where they were first defined and where users import them.
 from rllib_abmapper.policies import BatchPolicy, Policy, RandomPolicy, episode_generators  # noqa: F401
 
-#: Metrics reported with a mean and a 95% interval over episodes.
+#: Metrics reported with a mean and a 95% interval over episodes (one-shot tasks).
 REPORTED = ("success_rate", "collision_rate", "extra_time", "makespan", "sum_of_costs")
+#: The same for lifelong tasks (`GridWorld.metrics`): goals reached per step, per agent.
+REPORTED_LIFELONG = ("throughput", "goals_per_agent", "collision_rate")
+
+
+def reported_metrics(env_config: Mapping[str, Any] | EnvConfig | None) -> tuple[str, ...]:
+    """The metrics an evaluation of this world reports: `REPORTED` or `REPORTED_LIFELONG`."""
+    lifelong = make_env_config(env_config).tasks == "lifelong"
+    return REPORTED_LIFELONG if lifelong else REPORTED
+
 
 #: `on_episode(k, metrics)`: episode `k` (world seed `seed + k`) has ended with these metrics.
 EpisodeCallback = Callable[[int, dict[str, float]], None]
@@ -50,16 +59,18 @@ class EvaluationReport:
         episodes: one `GridWorld.metrics()` dict per episode, in episode order.
         agent_steps: agent-steps simulated (active agents only).
         seconds: wall time of the roll-outs.
+        reported: the metrics `summary` reports (`reported_metrics` of the world).
     """
 
     episodes: list[dict[str, float]] = field(default_factory=list)
     agent_steps: int = 0
     seconds: float = 0.0
+    reported: tuple[str, ...] = REPORTED
 
     def summary(self) -> dict[str, dict[str, float]]:
         """`{metric: {"mean", "ci95", "n"}}`, the interval a normal approximation over episodes."""
         out = {}
-        for key in REPORTED:
+        for key in self.reported:
             values = np.array([e[key] for e in self.episodes], dtype=np.float64)
             values = values[np.isfinite(values)]
             n = values.size
@@ -294,7 +305,9 @@ def evaluate(
         play_episodes(config, policy, range(episodes), seed, batch_size, emit)
     else:
         _play_in_workers(config, policy, episodes, seed, batch_size, workers, emit)
-    report = EvaluationReport(seconds=time.perf_counter() - start)
+    report = EvaluationReport(
+        seconds=time.perf_counter() - start, reported=reported_metrics(config)
+    )
     for k in range(episodes):
         metrics, agent_steps = found[k]
         report.episodes.append(metrics)

@@ -198,6 +198,13 @@ def check_final_evaluation(
             "drop final_evaluation or train on a generated map"
         )
         return None
+    if world.get("tasks") == "lifelong":  # no preset sets tasks
+        errors.append(
+            f"{where}: compares one-shot success rates, but the evaluation world has tasks: "
+            "lifelong; drop final_evaluation (abmapper evaluate --set tasks=lifelong reports "
+            "throughput) or set: {tasks: one_shot}"
+        )
+        return None
     if train_map.map_seed in seeds:
         errors.append(
             f"{where}.map_seeds: {train_map.map_seed} is the map the policy trains on; "

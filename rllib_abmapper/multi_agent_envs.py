@@ -112,7 +112,9 @@ class TeamMAPFEnv(_MAPFEnvBase):
     float32, `agent_dones` `(N,)` bool (reached or timed out, cumulative), `agent_reached` `(N,)`
     bool (cumulative, so `agent_dones & ~agent_reached` are the timed-out robots) and, on the last
     step, `episode_metrics` (`GridWorld.metrics()`). Reset infos carry the same arrays (zeros) so
-    every info of an episode has the same keys. With `expert_actions: true` every info also has
+    every info of an episode has the same keys. With `tasks: lifelong` every robot stays alive
+    (`agent_dones` and `agent_reached` stay False; a reached goal shows in `agent_rewards`) and
+    the episode is truncated at the horizon. With `expert_actions: true` every info also has
     `expert_actions` `(N,)` int64: the action LRA* (`LRAStarPolicy`, its agitation grown by the
     steps each robot actually stood) takes for the observation returned with it, the labels of
     ABMapper's imitation term. The expert draws from its own generator, so the episodes are the
@@ -224,7 +226,9 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
     Action: `Discrete(A)`.
 
     A robot that reaches its goal is `terminated`, one that runs out of steps `truncated`, in that
-    step; it leaves `agents` at the next `step()` and gets no further observations. When the
+    step; it leaves `agents` at the next `step()` and gets no further observations. With
+    `tasks: lifelong` no robot leaves: a robot on its goal gets the next one, and every robot is
+    truncated at the horizon. When the
     episode ends, every robot still present gets its final observation, terminated if it reached
     its goal and truncated otherwise, and `"__all__"` follows the world. Robots missing from an
     action dict stay where they are (action 0). Infos are `{}`, except at the last step where each
@@ -336,12 +340,14 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
         obs = self._obs(out.grid, out.vector, stepped)
         rewards, terminateds, truncateds, infos = {}, {}, {}, {}
         metrics = world.metrics() if over else None
+        # Reached and done: with lifelong tasks a robot on its goal goes on to the next one.
+        arrived = out.reached & (world.status == REACHED)
         for i in stepped:
             aid = self.possible_agents[i]
             rewards[aid] = float(out.rewards[i])
-            terminateds[aid] = bool(out.reached[i])
+            terminateds[aid] = bool(arrived[i])
             # At the end of the episode, robots still on their way are cut off: truncated.
-            truncateds[aid] = bool(out.timed_out[i] or (over and not out.reached[i]))
+            truncateds[aid] = bool(out.timed_out[i] or (over and not arrived[i]))
             infos[aid] = {} if metrics is None else {EPISODE_METRICS: dict(metrics)}
         terminateds["__all__"] = bool(out.terminated)
         truncateds["__all__"] = bool(out.truncated)

@@ -70,6 +70,26 @@ class AgentRoutes:
         self._frozen: list[int] = []  # frozen cells in the order they froze
         self._version = np.zeros(goals.size, dtype=np.int64)  # frozen count at last plan
 
+    def retarget(self, agents: np.ndarray, goals: np.ndarray) -> None:
+        """Gives some agents new goal cells (lifelong tasks): their routes start over.
+
+        Args:
+            agents: `(K,)` distinct agent indices.
+            goals: `(K,)` their new flat goal cells.
+        """
+        self.goals = self.goals.copy()
+        self.goals[agents] = goals
+        # Slots of every agent, not only of `agents`: on a map too large for the cache, new
+        # goals may recycle rows and move the others' (`DistanceOracle.slots`).
+        self.slots = self.oracle.slots(self.goals)
+        if self.mode == "static":
+            self._index = self.slots
+            return
+        self.dist[agents] = self.oracle.dist[self.slots[agents]]
+        self.next[agents] = self.oracle.next[self.slots[agents]]
+        # Every frozen cell is new to the new route, so the next update tests them all.
+        self._version[agents] = 0
+
     def distance(self, cells: np.ndarray) -> np.ndarray:
         """Moves from `cells` to each agent's goal: `(N,)` or `(N, K)` cells, same shape out."""
         rows = self._index if cells.ndim == 1 else self._index[:, None]

@@ -11,7 +11,15 @@ import difflib
 from collections.abc import Mapping
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 
 class ConfigError(ValueError):
@@ -22,6 +30,11 @@ class ConfigError(ValueError):
 #: Map files are checked against it before any array is allocated (a 100000 x 100000 header
 #: would ask for 10 GB), and distance fields of larger maps would not fit in memory anyway.
 MAX_MAP_SIDE = 1024
+
+#: Steps of a lifelong episode (`tasks: lifelong`) when `horizon` is not set, one for every
+#: scenario: one-shot episodes last at most 20-56 steps (the longest step budget, per scenario,
+#: over 100 seeds), so 256 steps give each agent several goals.
+DEFAULT_HORIZON = 256
 
 
 class RewardConfig(BaseModel):
@@ -95,6 +108,13 @@ class EnvConfig(BaseModel):
     # "static": guidance paths and distances on the static map; "around_finished": re-planned
     # around finished agents that block (env/agent_routes.py).
     route_planning: Literal["static", "around_finished"] = "static"
+    # "one_shot": one goal per agent, the paper's episodes; "lifelong": an agent on its goal
+    # gets the next one of its seeded goal sequence at once and the episode runs `horizon`
+    # steps (env/goal_sequences.py; not in the paper, POGEMA's lifelong track).
+    tasks: Literal["one_shot", "lifelong"] = "one_shot"
+    # Steps of a lifelong episode; unset: DEFAULT_HORIZON. Declared after `tasks`, which the
+    # check below reads.
+    horizon: int | None = Field(None, ge=1)
     rewards: RewardConfig = RewardConfig()
     # Used by the learned models, stored with the scenario it was tuned for.
     z_neighbours: int = Field(3, ge=1)
@@ -105,6 +125,17 @@ class EnvConfig(BaseModel):
     expert_actions: bool = False
     flatten_observations: bool = False
     seed: int | None = None
+
+    @field_validator("horizon")
+    @classmethod
+    def _horizon_needs_lifelong(cls, value: int | None, info: ValidationInfo) -> int | None:
+        if value is not None and info.data.get("tasks") == "one_shot":
+            # A setting the episodes would ignore is refused, not silently dropped.
+            raise ValueError(
+                "only lifelong episodes have a horizon; set tasks: lifelong, or leave horizon "
+                "unset with tasks: one_shot (their length comes from budget_factor)"
+            )
+        return value
 
     @model_validator(mode="after")
     def _one_map_source(self) -> EnvConfig:

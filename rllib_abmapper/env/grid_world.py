@@ -16,6 +16,10 @@ its step budget (`budget_factor` x its initial shortest-path length) without arr
 too (timed out). The episode runs until every agent is finished or more than `done_fraction` of
 them reached their goals; it never ends on a collision.
 
+With `tasks="lifelong"` (not in the paper; POGEMA's lifelong track) an agent that reaches its goal
+is rewarded and gets the next goal of its seeded sequence in the same step (`goal_sequences.py`):
+no agent ever finishes or times out, and the episode is truncated after `horizon` steps.
+
 With `agent_conflicts="yield"` (not in the paper), agents whose moves would conflict with each
 other (same target cell, crossing diagonals) settle it before the move by a random priority drawn
 each step: the winner moves on, the others stay (and are rewarded as staying, without a collision).
@@ -35,9 +39,10 @@ import numpy as np
 
 from rllib_abmapper.env.agent_routes import AgentRoutes
 from rllib_abmapper.env.agent_status import ACTIVE, REACHED, TIMED_OUT
-from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
+from rllib_abmapper.env.config import DEFAULT_HORIZON, ConfigError, EnvConfig, make_env_config
 from rllib_abmapper.env.distance_fields import shared_oracle
 from rllib_abmapper.env.dynamic_obstacles import DynamicObstacles
+from rllib_abmapper.env.goal_sequences import GOAL_STREAM, GoalSequences
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
 from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
@@ -63,7 +68,8 @@ class StepResult(NamedTuple):
         reached: `(N,)` bool, agents that reached their goal in this step.
         timed_out: `(N,)` bool, agents whose budget ran out in this step.
         terminated: the episode ended because more than `done_fraction` of the agents arrived.
-        truncated: the episode ended because every other agent's budget ran out.
+        truncated: the episode ended because every other agent's budget ran out (lifelong
+            tasks: the episode reached its horizon).
     """
 
     grid: np.ndarray
@@ -189,8 +195,19 @@ class GridWorld:
                 f"{free} free cells; allowed: {allowed}"
             )
         self.oracle = shared_oracle(gm, cfg.connectivity)
-        # Around finished agents only where they stay on the grid.
-        planning = cfg.route_planning if cfg.finished_agents == "block" else "static"
+        self.lifelong = cfg.tasks == "lifelong"
+        #: Steps of a lifelong episode (None for one-shot tasks).
+        self.horizon = (cfg.horizon or DEFAULT_HORIZON) if self.lifelong else None
+        self._goal_sequences = GoalSequences(gm, self._components) if self.lifelong else None
+        # Goal entropy of episodes reset without a seed: a stream of its own, so drawing it
+        # leaves the world's generator (obstacles, yielding) as in one-shot episodes.
+        self._goal_seeds = np.random.default_rng(
+            None if cfg.seed is None else [cfg.seed, GOAL_STREAM]
+        )
+        # Around finished agents only where they stay on the grid (lifelong agents never finish).
+        planning = (
+            cfg.route_planning if cfg.finished_agents == "block" and not self.lifelong else "static"
+        )
         self.routes = AgentRoutes(self.oracle, planning)
         self.obstacles = DynamicObstacles(
             gm,
@@ -249,7 +266,14 @@ class GridWorld:
         self.budget = np.maximum(
             1, np.ceil(self.config.budget_factor * self.initial_distance)
         ).astype(np.int64)
-        self.max_steps = int(self.budget.max())
+        self.max_steps = self.horizon if self.lifelong else int(self.budget.max())
+        self.goal_start = np.zeros(n, dtype=np.int64)  # step the current goal was given
+        self.goals_reached = np.zeros(n, dtype=np.int64)
+        if self._goal_sequences is not None:
+            entropy = (
+                [seed, GOAL_STREAM] if seed is not None else int(self._goal_seeds.integers(2**63))
+            )
+            self._goal_sequences.reset(entropy, n)
 
         forbidden_start = np.zeros(gm.num_cells, dtype=bool)
         forbidden_start[starts] = True
@@ -339,18 +363,27 @@ class GridWorld:
         self.collisions[1] += dynamic_hit
         self.collisions[2] += agent_hit
         self.t += 1
-        timed_out = active & ~reached & (self.t >= self.budget)
-        self.status[reached] = REACHED
-        self.status[timed_out] = TIMED_OUT
+        if self.lifelong:  # never finished, never out of budget
+            timed_out = np.zeros_like(reached)
+        else:
+            timed_out = active & ~reached & (self.t >= self.budget)
+            self.status[reached] = REACHED
+            self.status[timed_out] = TIMED_OUT
         self.arrival[reached] = self.t
+        self.goals_reached += reached
         self.waiting = np.where(new_pos == pos, self.waiting + 1, 0)
         self.hist[1:] = self.hist[:-1]
         self.hist[0] = new_pos
 
-        num_reached = int((self.status == REACHED).sum())
-        terminated = num_reached > cfg.done_fraction * self.num_agents
-        terminated |= num_reached == self.num_agents  # also when done_fraction is 1.0
-        truncated = not terminated and not (self.status == ACTIVE).any()
+        if self.lifelong:
+            terminated, truncated = False, self.t >= self.horizon
+            if reached.any():
+                self._next_goals(np.flatnonzero(reached))
+        else:
+            num_reached = int((self.status == REACHED).sum())
+            terminated = num_reached > cfg.done_fraction * self.num_agents
+            terminated |= num_reached == self.num_agents  # also when done_fraction is 1.0
+            truncated = not terminated and not (self.status == ACTIVE).any()
         self.episode_over = terminated or truncated
         self.routes.update(new_pos, self.status == ACTIVE, reached | timed_out)
         self._update_path()
@@ -424,17 +457,39 @@ class GridWorld:
         `(arrival step - L*) / L*`, L* the initial shortest-path length (NaN if none arrived).
         `makespan`: step of the last arrival (the episode length if some agent never arrived).
         `sum_of_costs`: sum over agents of the arrival step, or the episode length if never.
+
+        Lifelong tasks replace the first five by `throughput`, goals reached per step (all
+        agents together; POGEMA's lifelong metric), `goals_per_agent` and `goals_reached`,
+        and keep `collision_rate`.
         """
+        if self.lifelong:
+            goals = int(self.goals_reached.sum())
+            return {
+                "throughput": goals / self.t if self.t else 0.0,
+                "goals_per_agent": goals / self.num_agents,
+                "goals_reached": float(goals),
+                "collision_rate": self._collision_rate(),
+                **self._common_metrics(),
+            }
         reached = self.status == REACHED
         lstar = self.initial_distance
         extra = (self.arrival[reached] - lstar[reached]) / lstar[reached]
         cost = np.where(reached, self.arrival, self.t)
         return {
             "success_rate": float(reached.mean()),
-            "collision_rate": float((self.collisions.sum(0) > 0).mean()),
+            "collision_rate": self._collision_rate(),
             "extra_time": float(extra.mean()) if reached.any() else float("nan"),
             "makespan": float(cost.max()),
             "sum_of_costs": float(cost.sum()),
+            **self._common_metrics(),
+        }
+
+    def _collision_rate(self) -> float:
+        return float((self.collisions.sum(0) > 0).mean())
+
+    def _common_metrics(self) -> dict[str, float]:
+        """The counts of one-shot and lifelong tasks alike."""
+        return {
             "episode_length": float(self.t),
             "num_agents": float(self.num_agents),
             "static_collisions": float(self.collisions[0].sum()),
@@ -467,6 +522,22 @@ class GridWorld:
             rng, self.grid_map, self._components, self.num_agents, cfg.goal_range
         )
 
+    def _next_goals(self, who: np.ndarray) -> None:
+        """Lifelong tasks: agents `who`, on their goals now, get their next goals.
+
+        Their routes, initial distance (the observation's progress entry) and nominal budget
+        (its time entry; nobody times out) start over from here, as at a reset.
+        """
+        assert self._goal_sequences is not None
+        goals = self.goals.copy()  # a new array: views handed out keep the goals they showed
+        goals[who] = self._goal_sequences.next_goals(who, self.goals[who])
+        self.goals = goals
+        self.routes.retarget(who, goals[who])
+        distance = self.routes.distance(self.hist[0])[who].astype(np.int64)
+        self.initial_distance[who] = distance
+        self.budget[who] = np.maximum(1, np.ceil(self.config.budget_factor * distance))
+        self.goal_start[who] = self.t
+
     def _check_actions(self, actions: Any) -> np.ndarray:
         return check_actions(
             actions,
@@ -498,7 +569,7 @@ class GridWorld:
         frozen_blocking = ~active if cfg.finished_agents == "block" else np.zeros_like(active)
         remaining = self.routes.distance(self.hist[0])
         progress = remaining / np.maximum(self.initial_distance, 1)
-        time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
+        time_left = np.clip((self.budget - (self.t - self.goal_start)) / self.budget, 0.0, 1.0)
         lags = cfg.trail_length
         self.last_observation = self.observer.build(
             self.hist[: lags + 1],

@@ -58,6 +58,7 @@ PROGRESS_METRICS = (
     ("num_env_steps_sampled_lifetime", "env steps", "{:,.0f}"),
     ("env_runners/episode_return_mean", "return", "{:.3f}"),
     ("env_runners/success_rate", "success", "{:.3f}"),
+    ("env_runners/throughput", "throughput", "{:.3f}"),  # lifelong tasks: goals per step
     ("env_runners/collision_rate", "collisions", "{:.4f}"),
 )
 

@@ -78,6 +78,13 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
             "the env reads its map from map_ascii",
         ),
         ([100], None, {}, "final_evaluation: expected a mapping with keys episodes"),
+        (
+            {},
+            {"scenario": "tiny", "tasks": "lifelong"},
+            {},
+            "final_evaluation: compares one-shot success rates, but the evaluation world has "
+            "tasks: lifelong",
+        ),
     ],
 )
 def test_bad_final_evaluation_is_refused_naming_the_key(raw, env_config, spec, needle):
