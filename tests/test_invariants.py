@@ -149,6 +149,18 @@ def test_rollouts_keep_units_apart_and_off_static_cells(name):
     assert arrived > 0, "the rollout policy should bring some agents home"
 
 
+@pytest.mark.parametrize("name", PRESETS)
+def test_lifelong_rollouts_keep_the_rules_and_give_new_goals(name):
+    world = GridWorld({"scenario": name, "seed": 11, "tasks": "lifelong", "horizon": 40})
+    goals = 0
+    for episode in range(EPISODES):
+        record = rollout(world, seed=100 + episode, action_seed=episode)
+        assert len(record["pos"]) == 40  # one row per step: it ends at the horizon
+        assert world.active.all()
+        goals += world.metrics()["goals_reached"]
+    assert goals > world.num_agents, "the rollout policy should reach several goals per agent"
+
+
 def test_rollouts_in_vanish_mode_keep_active_units_apart():
     world = GridWorld({"scenario": "tiny", "seed": 3, "finished_agents": "vanish"})
     for episode in range(3):

@@ -44,8 +44,14 @@ def _spaces_contain(env, obs: dict) -> None:
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize(
     ("cls", "extra"),
-    [(TeamMAPFEnv, {}), (PerAgentMAPFEnv, {}), (PerAgentMAPFEnv, {"flatten_observations": True})],
-    ids=["team", "per_agent", "per_agent_flat"],
+    [
+        (TeamMAPFEnv, {}),
+        (PerAgentMAPFEnv, {}),
+        (PerAgentMAPFEnv, {"flatten_observations": True}),
+        (TeamMAPFEnv, {"tasks": "lifelong", "horizon": 16}),
+        (PerAgentMAPFEnv, {"tasks": "lifelong", "horizon": 16}),
+    ],
+    ids=["team", "per_agent", "per_agent_flat", "team_lifelong", "per_agent_lifelong"],
 )
 def test_rllib_env_checker(scenario, cls, extra):
     env = cls({"scenario": scenario, **extra})
@@ -402,6 +408,40 @@ def test_registered_with_tune():
         assert env.world.config.seed == 1
         with pytest.raises(ConfigError):
             creator({"scenario": "tiny", "bogus": 1})
+
+
+def test_team_env_lifelong_episode_keeps_every_robot_and_ends_at_the_horizon():
+    env = TeamMAPFEnv({"scenario": "tiny", "tasks": "lifelong", "horizon": 30, "seed": 0})
+    obs, _ = env.reset(seed=4)
+    lra = LRAStarPolicy(seed=0)
+    goals, steps = 0, 0
+    while True:
+        obs, _, terminated, truncated, infos = env.step({TEAM_AGENT_ID: lra.act(env.world)})
+        steps += 1
+        info = infos[TEAM_AGENT_ID]
+        assert (obs[TEAM_AGENT_ID]["alive"] == 1.0).all()
+        assert not info["agent_dones"].any() and not terminated["__all__"]
+        goals += int((info["agent_rewards"] > 20).sum())  # the goal reward, 30
+        if truncated["__all__"]:
+            break
+    assert steps == 30 and truncated[TEAM_AGENT_ID]
+    metrics = info["episode_metrics"]
+    assert metrics["goals_reached"] == goals > 0
+    assert metrics["throughput"] == pytest.approx(goals / 30)
+
+
+def test_per_agent_env_lifelong_robots_never_leave_and_are_truncated_at_the_horizon():
+    env = PerAgentMAPFEnv({"scenario": "tiny", "tasks": "lifelong", "horizon": 30, "seed": 0})
+    env.reset(seed=4)
+    lra = LRAStarPolicy(seed=0)
+    for t in range(1, 31):
+        actions = lra.act(env.world)
+        out = env.step({aid: int(actions[i]) for i, aid in enumerate(env.possible_agents)})
+        _, _, terminateds, truncateds, _ = out
+        assert set(terminateds) == set(env.possible_agents) | {"__all__"}  # nobody left
+        assert not any(terminateds.values())
+        assert all(v == (t == 30) for v in truncateds.values())
+    assert env.world.goals_reached.sum() > len(env.possible_agents)  # robots went on
 
 
 # ---------------------------------------------------------------------------------------------

@@ -48,3 +48,30 @@ def test_console_script_installed():
     )
     for name in ("crowded_1", "crowded_2", "crowded_3", "non_crowded"):
         assert name in out.stdout
+
+
+def test_cli_evaluate_lifelong_reports_throughput(tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    argv = ["evaluate", "--policy", "lra_star", "--scenario", "tiny", "--episodes", "3"]
+    argv += ["--set", "tasks=lifelong", "--set", "horizon=40", "--json", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "throughput" in printed and "goals_per_agent" in printed
+    assert "success_rate" not in printed
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    episodes = [r for r in lines if "episode" in r]
+    assert [r["episode_length"] for r in episodes] == [40.0, 40.0, 40.0]
+    assert all(r["throughput"] == r["goals_reached"] / 40 > 0 for r in episodes)
+    summary = lines[-1]["summary"]
+    assert set(summary) == {"throughput", "goals_per_agent", "collision_rate"}
+    mean = sum(r["throughput"] for r in episodes) / 3
+    assert summary["throughput"]["mean"] == mean and summary["throughput"]["n"] == 3
+
+
+def test_cli_render_lifelong_draws_every_step_up_to_the_horizon(tmp_path, capsys):
+    gif = tmp_path / "lifelong.gif"
+    argv = ["render", "--policy", "lra_star", "--scenario", "tiny", "--out", str(gif)]
+    assert main([*argv, "--set", "tasks=lifelong", "--set", "horizon=25"]) == 0
+    assert "26 frames, throughput" in capsys.readouterr().out  # the start and 25 steps
+    with Image.open(gif) as im:
+        assert im.n_frames == 26

@@ -134,3 +134,25 @@ def test_routes_match_a_fresh_search_around_the_finished_agents(seed):
                 checked += 1
         replans += world.routes.replans
     assert checked > 300 and replans >= 5
+
+
+@pytest.mark.parametrize("mode", ["static", "around_finished"])
+def test_a_new_goal_gets_its_own_route_around_what_froze_before(mode):
+    # Lifelong tasks give agents new goals mid-episode (AgentRoutes.retarget); in
+    # around_finished mode the new route must avoid the cells frozen before it was given.
+    world = loop_world(mode)
+    act(world, RIGHT, STAY)  # agent 0 finishes on (0, 3)
+    goal = 0 * world.grid_map.width + 5  # (0, 5), behind agent 0 for agent 1 on (0, 0)
+    world.routes.retarget(np.array([1]), np.array([goal]))
+    world.routes.update(world.hist[0], world.status == 0, np.zeros(2, dtype=bool))
+    blocked = np.zeros(world.grid_map.num_cells, dtype=bool)
+    if mode == "around_finished":
+        blocked[world.hist[0][0]] = True
+    expected = bfs(world, goal, blocked)
+    assert world.routes.goals.tolist() == [3, goal]
+    np.testing.assert_array_equal(
+        world.routes.distance(world.hist[0])[1], expected[world.hist[0][1]]
+    )
+    assert world.routes.distance(world.hist[0])[1] == (5 if mode == "static" else 8)
+    # Agent 0's route is left alone.
+    assert world.routes.distance(world.hist[0])[0] == 0

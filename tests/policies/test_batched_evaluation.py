@@ -78,6 +78,18 @@ def test_batched_episodes_equal_the_one_world_loop(crowded_1_checkpoint, name):
     assert [e["sum_of_costs"] for e in other.episodes] != [e["sum_of_costs"] for e in one.episodes]
 
 
+@pytest.mark.parametrize("name", ["sampled_yielding", "lra_star"])
+def test_batched_lifelong_episodes_equal_the_one_world_loop(crowded_1_checkpoint, name):
+    policy = _policies(crowded_1_checkpoint)[name]
+    config = {"scenario": "crowded_1", "tasks": "lifelong", "horizon": 30}
+    one = evaluate(config, policy, episodes=5, seed=40, batch_size=1)
+    batched = evaluate(config, policy, episodes=5, seed=40, batch_size=3)
+    np.testing.assert_equal(batched.episodes, one.episodes)
+    assert batched.summary()["throughput"] == one.summary()["throughput"]
+    assert one.agent_steps == 5 * 30 * 35  # every robot acts at every step
+    assert len({e["goals_reached"] for e in one.episodes}) > 1  # real, different episodes
+
+
 @pytest.mark.slow
 def test_workers_give_the_same_episodes_and_stream_each_once(crowded_1_checkpoint):
     config = {"scenario": "crowded_1"}

@@ -82,8 +82,7 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
             {},
             {"scenario": "tiny", "tasks": "lifelong"},
             {},
-            "final_evaluation: compares one-shot success rates, but the evaluation world has "
-            "tasks: lifelong",
+            "final_evaluation: compares one-shot success rates, but the evaluation world has tasks",
         ),
     ],
 )
