@@ -44,6 +44,24 @@ def test_learns_tiny_scenario(ray_session):
         algo.stop()
 
 
+def test_learns_lifelong_tasks_on_tiny(ray_session):
+    # Lifelong episodes through RLlib: every episode is truncated at the horizon, robots never
+    # finish, and results carry the throughput. Measured with seeds 1-3 on 2 cores (load 5-10):
+    # goals per step over the last 100 episodes go from 0.031-0.048 (random play: 0.037) to
+    # 0.111-0.118 after 10 iterations (about 70 s); LRA* reaches 0.79.
+    env = {"scenario": "tiny", "rewards": {"scale": 0.1}, "tasks": "lifelong", "horizon": 64}
+    algo = tiny_config().environment(env_config=env).build_algo()
+    try:
+        runs = [algo.train()["env_runners"] for _ in range(10)]
+    finally:
+        algo.stop()
+    first, last = runs[0], runs[-1]
+    assert first["episode_len_mean"] == last["episode_len_mean"] == 64
+    assert "success_rate" not in last  # a one-shot metric
+    assert first["throughput"] < 0.06 and last["throughput"] >= 0.08, (first, last)
+    assert last["goals_per_agent"] == pytest.approx(64 * last["throughput"] / 4)
+
+
 def test_imitation_of_lra_star_speeds_up_learning(ray_session):
     # Measured with seeds 1-3 on 2 cores: after 6 iterations success over the last 100 episodes
     # is 0.40-0.50 with the imitation term, 0.15-0.21 without it (RL alone needs about 16
