@@ -14,7 +14,7 @@ Cells outside the map read as static obstacles. Two encodings:
     4. the sub-goal, 3 cells ahead on the guidance path (or the goal when closer) (1.0)
     vector (5,): sub-goal offset `(drow / 3, dcol / 3)`, its angle `atan2(drow, dcol) / pi`,
     remaining shortest-path distance over the initial one (clipped to 2), and the share of the
-    agent's step budget left.
+    agent's step budget left (lifelong tasks: both of the current goal, from when it was given).
 
 `reference` (3 channels, the authors' layout, SPEC section 2):
     0. static obstacles / off-map and all other agents (1.0)

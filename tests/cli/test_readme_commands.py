@@ -133,6 +133,10 @@ COMMANDS: dict[str, Step] = {
         expect=(r"wrote episode.gif: \d+ frames",), files=("episode.gif",)
     ),
     "abmapper render --scenario crowded_2 --ascii": run(expect=(r"#",)),
+    "abmapper evaluate --policy lra_star --scenario crowded_1 --set tasks=lifelong --set horizon=256": run(
+        ("--set horizon=256", "--set horizon=256 --episodes 2"),
+        expect=(r"throughput\s+[\d.]+\s+\+-.*\ngoals_per_agent.*\ncollision_rate", r"2 episodes"),
+    ),
     "abmapper evaluate CHECKPOINT --scenario crowded_1 --yield-conflicts --set route_planning=around_finished": run(
         ("CHECKPOINT", "results/abmapper-crowded-1"),
         TINY,
