@@ -189,6 +189,12 @@ def plan_sweep(
             )
             if exp.run != trainable:
                 raise ConfigError(f"{path}: run: {exp.run!r}, expected {trainable!r} for {method}")
+            if (exp.config.get("env_config") or {}).get("tasks") == "lifelong":
+                # The table ranks one-shot success rates, which lifelong episodes do not have.
+                raise ConfigError(
+                    "--config env_config.tasks: compare ranks one-shot success rates; allowed: "
+                    "one_shot (evaluate lifelong checkpoints with abmapper evaluate)"
+                )
             for seed in seed_list:
                 trial = dataclasses.replace(
                     exp,

@@ -105,4 +105,6 @@ def test_config_overrides_reach_every_run_and_typos_are_rejected(tmp_path, capsy
     assert "mask_blocked_move" in capsys.readouterr().err
     assert main([*argv, "--config", "model_config.mask_blocked_moves=occupid"]) == 2
     assert "mask_blocked_moves" in capsys.readouterr().err
+    assert main([*argv, "--config", "env_config.tasks=lifelong"]) == 2  # no success rates
+    assert "env_config.tasks: compare ranks one-shot success rates" in capsys.readouterr().err
     assert not ray.is_initialized()
