@@ -22,7 +22,7 @@ from rllib_abmapper.policies.lra_star import LRAStarPolicy
 LIFELONG = {"scenario": "tiny", "tasks": "lifelong", "seed": 0}
 
 
-def goal_sequences(world: GridWorld, policy, seed: int) -> list[list[tuple[int, int]]]:
+def goal_sequences(world: GridWorld, policy, seed: int | None) -> list[list[tuple[int, int]]]:
     """Each agent's goals over one episode, in the order it was given them."""
     world.reset(seed=seed)
     seen = [[tuple(g)] for g in world.goal_positions.tolist()]
@@ -51,6 +51,19 @@ def test_same_seed_same_goal_sequences_whatever_the_policy():
     # Another seed gives other sequences.
     again = goal_sequences(world, LRAStarPolicy(seed=0), seed=8)
     assert again != reference
+
+
+def test_the_config_seed_drives_the_goals_of_a_reset_without_a_seed():
+    # (Later seedless resets continue the world's generator, which the obstacles draw from
+    # as the agents move, in one-shot tasks as well: their first goals follow the history.)
+    config = {**LIFELONG, "scenario": "crowded_1", "horizon": 80, "seed": 3}
+    mine = goal_sequences(GridWorld(config), LRAStarPolicy(seed=0), seed=None)
+    theirs = goal_sequences(GridWorld(config), RandomPolicy(seed=1), seed=None)
+    for g, h in zip(mine, theirs, strict=True):
+        k = min(len(g), len(h))
+        assert g[:k] == h[:k]
+    other = goal_sequences(GridWorld({**config, "seed": 4}), LRAStarPolicy(seed=0), seed=None)
+    assert other != mine
 
 
 def test_lifelong_starts_like_one_shot_with_the_same_seed():
