@@ -85,6 +85,11 @@ class EnvConfig(BaseModel):
     guidance_length: int = Field(7, ge=3, le=30)
     # Append the steps an agent has stood still to its observation vector (not in the paper).
     observe_waiting: bool = False
+    # Add a channel of where the dynamic obstacles are forecast to be over the next steps
+    # (env/obstacle_forecast.py; not in the paper): 0 = off, else the steps ahead (default
+    # observation only). `forecast_model`: `fit` (the shipped table fit on roll-outs) or `heading`.
+    forecast_steps: int = Field(0, ge=0, le=8)
+    forecast_model: Literal["fit", "heading"] = "fit"
     # Tasks and episodes.
     start_placement: Literal["near_goal", "centre"] = "near_goal"
     goal_range: int = Field(6, ge=1)
@@ -110,6 +115,11 @@ class EnvConfig(BaseModel):
     def _one_map_source(self) -> EnvConfig:
         if self.map_file is not None and self.map_ascii is not None:
             raise ValueError("give at most one of map_file and map_ascii")
+        if self.forecast_steps and self.observation != "default":
+            raise ValueError(
+                "forecast_steps needs observation: default (the reference layout has no forecast "
+                "channel); set forecast_steps: 0 or observation: default"
+            )
         return self
 
 

@@ -43,6 +43,7 @@ from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
 from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
+from rllib_abmapper.env.obstacle_forecast import MotionModel, ObstacleForecast
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
 
@@ -203,8 +204,21 @@ class GridWorld:
             max(cfg.trail_length, 1),
         )
         self.observer = ObservationBuilder(
-            gm, cfg.obs_radius, cfg.observation, cfg.trail_length, cfg.observe_waiting
+            gm,
+            cfg.obs_radius,
+            cfg.observation,
+            cfg.trail_length,
+            cfg.observe_waiting,
+            forecast_channel=cfg.forecast_steps > 0,
         )
+        self.forecast = None
+        if cfg.forecast_steps:
+            model = (
+                MotionModel.shipped(cfg.connectivity)
+                if cfg.forecast_model == "fit"
+                else MotionModel.heading(cfg.connectivity)
+            )
+            self.forecast = ObstacleForecast(gm, self._neighbours, model, cfg.forecast_steps)
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)
         self.episode_over = True  # no episode until reset()
@@ -500,6 +514,9 @@ class GridWorld:
         progress = remaining / np.maximum(self.initial_distance, 1)
         time_left = np.clip((self.budget - self.t) / self.budget, 0.0, 1.0)
         lags = cfg.trail_length
+        forecast = None
+        if self.forecast is not None:
+            forecast = self._forecast_layer(active, frozen_blocking)
         self.last_observation = self.observer.build(
             self.hist[: lags + 1],
             active,
@@ -510,5 +527,16 @@ class GridWorld:
             progress,
             time_left,
             self.waiting,
+            forecast,
         )
         return self.last_observation
+
+    def _forecast_layer(self, active: np.ndarray, frozen_blocking: np.ndarray) -> np.ndarray:
+        """`(H*W,)` float32: the forecast occupancy, nearer steps weighted higher (observations)."""
+        held = np.zeros(self.grid_map.num_cells, dtype=bool)
+        held[self.hist[0][active | frozen_blocking]] = True
+        held[self.obstacles.pos] = True
+        occupancy = self.forecast.occupancy(self.obstacles.pos, self.obstacles.trail[0], held)
+        k = occupancy.shape[0]
+        weights = (1.0 - np.arange(k, dtype=np.float32) / k)[:, None]
+        return (occupancy * weights).max(axis=0)

@@ -23,6 +23,12 @@ Cells outside the map read as static obstacles. Two encodings:
     vector (3,): `(dx / 20, dy / 20, atan2(dy, dx))` to the sub-goal, with `x` the column and
     `y` the row offset.
 
+With `forecast_channel` (env option `forecast_steps`, not in the paper) the `default` encoding
+gains channel 5: the dynamic obstacles' forecast occupancy over the next K steps
+(`env/obstacle_forecast.py`), each cell the largest `p_k * (1 - (k - 1) / K)` over steps
+`k = 1..K`, so near and likely cells read high and far or unlikely ones low, as the trails fade
+into the past.
+
 With `waiting_entry` (env option `observe_waiting`, not in the paper) the vector gains one last
 entry in either encoding: the steps the agent has stood on its cell, over `WAIT_SCALE` (clipped to
 1). A memoryless policy cannot otherwise tell a fresh stop from a deadlock; LRA* keeps the same
@@ -47,6 +53,8 @@ AGENT_CHANNEL = 1
 OBSTACLE_CHANNEL = 2
 PATH_CHANNEL = 3
 SUBGOAL_CHANNEL = 4
+#: The optional sixth channel of the `default` encoding (`forecast_channel`).
+FORECAST_CHANNEL = 5
 SUBGOAL_AHEAD = 3
 WAIT_SCALE = 10
 
@@ -60,6 +68,7 @@ class ObservationBuilder:
         encoding: `"default"` or `"reference"` (module docstring).
         trail_length: number of past positions drawn as fading trails.
         waiting_entry: append the waiting time to the vector (module docstring).
+        forecast_channel: add the obstacle forecast channel (`default` only; module docstring).
     """
 
     def __init__(
@@ -69,15 +78,20 @@ class ObservationBuilder:
         encoding: str,
         trail_length: int,
         waiting_entry: bool = False,
+        forecast_channel: bool = False,
     ):
         if encoding not in ENCODINGS:
             raise ValueError(f"observation must be one of {ENCODINGS}, got {encoding!r}")
+        if forecast_channel and encoding != "default":
+            raise ValueError("the forecast channel needs the 'default' observation")
         self.grid_map = grid_map
         self.radius = radius
         self.encoding = encoding
         self.trail_length = trail_length
         self.size = 2 * radius + 1
         self.num_channels = DEFAULT_NUM_CHANNELS if encoding == "default" else 3
+        self.forecast_channel = forecast_channel
+        self.num_channels += int(forecast_channel)
         self.vector_size = 5 if encoding == "default" else 3
         #: Bounds of each vector entry, for observation spaces.
         if encoding == "default":
@@ -129,6 +143,7 @@ class ObservationBuilder:
         progress: np.ndarray,
         time_left: np.ndarray,
         waiting: np.ndarray | None = None,
+        forecast: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations of every agent.
 
@@ -142,6 +157,7 @@ class ObservationBuilder:
             progress: `(N,)` remaining over initial shortest-path distance.
             time_left: `(N,)` share of the step budget left.
             waiting: `(N,)` steps each agent has stood on its cell (read with `waiting_entry`).
+            forecast: `(H*W,)` float32 forecast layer (read with `forecast_channel`).
 
         Returns:
             `(grid, vector)`: `(N, C, V, V)` and `(N, D)` float32.
@@ -173,6 +189,8 @@ class ObservationBuilder:
             ]
         )
         np.maximum.at(self._flat, targets, values)
+        if self.forecast_channel:
+            self._flat[cell0 + FORECAST_CHANNEL] = forecast
 
         rows, cols = self._rows[here], self._cols[here]
         grid = self._windows[rows, cols]  # (N, C, V, V), a copy

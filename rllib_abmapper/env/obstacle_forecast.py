@@ -175,8 +175,13 @@ class ObstacleForecast:
         self.connectivity = 8 if a == 9 else 4
         self.horizon = horizon
         self.samples = samples
+        # Each cell's static-free pattern, looked up per particle and step.
+        self._patterns = free_patterns(neighbours, np.arange(grid_map.num_cells))
         self._cdf = np.cumsum(self.model.probs, axis=-1)
         self._cdf[..., -1] = 1.0  # no particle falls off the end by rounding
+        # One flat row per (last action, pattern): a single-index gather is the cheaper one.
+        self._num_patterns = self._cdf.shape[1]
+        self._cdf = self._cdf.reshape(-1, a)
         # (K, S) stratified uniforms, shifted per step so that steps do not reuse one stratum.
         strata = (np.arange(samples) + 0.5) / samples
         self._uniforms = (strata[None, :] + _GOLDEN * np.arange(horizon)[:, None]) % 1.0
@@ -199,11 +204,11 @@ class ObstacleForecast:
         if held is None:
             held = np.zeros(self.grid_map.num_cells, dtype=bool)
             held[now] = True
+        uniforms = np.tile(self._uniforms, (1, m))  # (K, M*S), particle j of each obstacle
         cell = np.repeat(now, s)
         last = np.repeat(last_actions(before, now, self.grid_map, self.connectivity), s)
         for k in range(self.horizon):
-            pattern = free_patterns(self.neighbours, cell)
-            cdf = self._cdf[last, pattern]  # (M*S, A)
+            cdf = self._cdf[last * self._num_patterns + self._patterns[cell]]  # (M*S, A)
             if k == 0:  # moves into held cells are impossible: renormalise without them
                 probs = np.diff(cdf, axis=1, prepend=0.0)
                 target = self.neighbours[cell]
@@ -213,8 +218,8 @@ class ObstacleForecast:
                 probs[:, 0] += probs.sum(axis=1) == 0  # every move blocked: it stays
                 cdf = np.cumsum(probs, axis=1)
                 cdf /= cdf[:, -1:]
-            u = np.tile(self._uniforms[k], m)
-            action = np.minimum((cdf <= u[:, None]).sum(axis=1), cdf.shape[1] - 1)
+            u = uniforms[k][:, None]
+            action = np.minimum((cdf <= u).sum(axis=1), cdf.shape[1] - 1)
             step = self.neighbours[cell, action]
             moved = step >= 0
             cell = np.where(moved, step, cell)

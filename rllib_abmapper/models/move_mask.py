@@ -92,11 +92,12 @@ def build_move_mask(
     """The mask a module's `model_config.mask_blocked_moves` asks for (None for `none`).
 
     Raises:
-        ConfigError: the observation is not the 5-channel `default` encoding the mask reads.
+        ConfigError: the observation is not the `default` encoding the mask reads (5 channels,
+            6 with the forecast channel appended).
     """
     if mode == "none":
         return None
-    if num_channels != DEFAULT_CHANNELS:
+    if num_channels not in (DEFAULT_CHANNELS, DEFAULT_CHANNELS + 1):
         raise ConfigError(
             f"model_config.mask_blocked_moves needs the 'default' observation ({DEFAULT_CHANNELS} "
             f"channels, channel {STATIC_CHANNEL} static), got {num_channels} channels"

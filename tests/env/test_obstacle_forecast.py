@@ -125,3 +125,38 @@ def test_forecast_of_a_world_is_a_function_of_its_state():
     forecast = ObstacleForecast(world.grid_map, world.neighbours, MotionModel.shipped(8))
     args = (world.obstacle_cells, world.previous_obstacle_cells)
     assert np.array_equal(forecast.occupancy(*args), forecast.occupancy(*args))
+
+
+def test_the_forecast_channel_shows_where_an_obstacle_is_heading():
+    from grid_helpers import act, scripted
+
+    from rllib_abmapper.env.observations import FORECAST_CHANNEL
+
+    world = scripted(
+        open_map(3, 9),
+        [[2, 0]],
+        [[2, 1]],
+        [[0, 0]],
+        [[0, 8]],
+        forecast_steps=3,
+        forecast_model="heading",
+        budget_factor=50.0,
+    )
+    assert world.last_observation[0].shape[1] == 6
+    grid = act(world, STAY).grid  # the obstacle steps right, to (0, 1)
+    r = world.config.obs_radius
+    here = world.positions[0]
+    col_of = lambda c: c - here[1] + r
+    row = 0 - here[0] + r
+    ahead = grid[0, FORECAST_CHANNEL, row, [col_of(2), col_of(3), col_of(4)]]
+    assert ahead.tolist() == pytest.approx([1.0, 2 / 3, 1 / 3])
+    assert grid[0, FORECAST_CHANNEL].sum() == pytest.approx(2.0)  # nothing else forecast
+
+
+def test_forecast_steps_refuses_the_reference_layout_with_the_field_named():
+    from rllib_abmapper.env.config import ConfigError, make_env_config
+
+    with pytest.raises(ConfigError, match="forecast_steps needs observation: default"):
+        make_env_config({"forecast_steps": 3, "observation": "reference"})
+    with pytest.raises(ConfigError, match="forecast_steps"):
+        make_env_config({"forecast_steps": 9})
