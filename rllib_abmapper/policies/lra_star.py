@@ -116,7 +116,7 @@ class LRAStarPolicy:
         valid = cand >= 0
         safe = np.where(valid, cand, pos[:, None])
         valid[:, 1:] &= ~occupied[safe[:, 1:]]
-        dist = world.route_distance(safe).astype(np.float64)
+        dist = self.candidate_costs(world, safe)
         noise_width = np.minimum(self.agitation * blocked, self.max_agitation)
         score = dist + noise_width[:, None] * rng.random(cand.shape)
         score += _BACKTRACK_COST * (cand == world.previous_cells[:, None])
@@ -132,6 +132,18 @@ class LRAStarPolicy:
         if self.blocked_steps == "own":
             blocked = np.where(choice != 0, 0, blocked + 1)
         return choice.astype(np.int64), blocked
+
+    def candidate_costs(self, world: GridWorld, candidates: np.ndarray) -> np.ndarray:
+        """`(N, A)` float64 cost of each candidate move: its cell's remaining route distance.
+
+        Args:
+            world: the world in its current state.
+            candidates: `(N, A)` flat cells each action leads to (the agent's own cell where
+                the move is blocked).
+
+        Subclasses that plan further ahead (`policies.lookahead`) override this.
+        """
+        return world.route_distance(candidates).astype(np.float64)
 
 
 @dataclass
