@@ -64,10 +64,15 @@ class EnvConfig(BaseModel):
     # Map.
     map_file: str | None = None
     map_ascii: str | None = None
-    map_generator: Literal["warehouse", "random", "empty"] = "warehouse"
+    map_generator: Literal["warehouse", "random", "empty", "maze", "rooms"] = "warehouse"
     map_height: int = Field(25, ge=2, le=MAX_MAP_SIDE)
     map_width: int = Field(31, ge=2, le=MAX_MAP_SIDE)
     obstacle_density: float = Field(0.27, ge=0.0, lt=0.6)
+    # Family parameters (env/map_generator.py; maze and rooms ignore obstacle_density): the share
+    # of a maze's closed walls opened to make loops, and the rooms' side and doors per wall.
+    maze_loop_fraction: float = Field(0.2, ge=0.0, le=1.0)
+    room_size: int = Field(7, ge=2, le=MAX_MAP_SIDE)
+    doors_per_wall: int = Field(1, ge=1, le=MAX_MAP_SIDE)
     map_seed: int = 0
     # Dynamic obstacles.
     num_dynamic_obstacles: int = Field(30, ge=0)
@@ -76,6 +81,9 @@ class EnvConfig(BaseModel):
     obstacle_agitation: float = Field(0.5, ge=0.0)
     # Moves and observations.
     connectivity: Literal[4, 8] = 8
+    # "cut": a diagonal move may pass the corner of a static obstacle, the paper's rule; "forbid":
+    # it needs both cells beside it free of static obstacles (MovingAI), for agents and obstacles.
+    diagonal_corners: Literal["cut", "forbid"] = "cut"
     # "fail": all agents that contest a cell (or cross diagonally) fail, the paper's rule;
     # "yield": a random priority lets one go, the others stay (not in the paper).
     agent_conflicts: Literal["fail", "yield"] = "fail"

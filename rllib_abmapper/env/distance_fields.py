@@ -27,6 +27,8 @@ class DistanceOracle:
     Args:
         grid_map: the static map.
         connectivity: 4 or 8; diagonal moves cost one step like straight ones.
+        diagonal_corners: `cut` or `forbid`: whether a diagonal may pass a static corner
+            (`grid_map` module docstring); `forbid` lengthens paths around obstacle corners.
         max_cache_bytes: memory bound of the cache (the tables of every free cell fit for maps up
             to about 100 x 100; beyond, rows not in use are forgotten when the cache is full).
 
@@ -39,11 +41,18 @@ class DistanceOracle:
     fancy index, `dist[slots, cells]`, with no per-episode copying.
     """
 
-    def __init__(self, grid_map: GridMap, connectivity: int, max_cache_bytes: int = 512 << 20):
+    def __init__(
+        self,
+        grid_map: GridMap,
+        connectivity: int,
+        max_cache_bytes: int = 512 << 20,
+        diagonal_corners: str = "cut",
+    ):
         self.grid_map = grid_map
         self.connectivity = connectivity
-        self._graph = grid_map.move_graph(connectivity)
-        self._neighbours = grid_map.neighbours(connectivity)
+        self.diagonal_corners = diagonal_corners
+        self._neighbours = grid_map.neighbours(connectivity, diagonal_corners)
+        self._graph = grid_map.move_graph(connectivity, diagonal_corners=diagonal_corners)
         # Padded neighbour table: -1 (off-map/static) points at an extra UNREACHABLE column.
         self._nbr_padded = np.where(self._neighbours >= 0, self._neighbours, grid_map.num_cells)
         rows, cols = grid_map.cell_rows, grid_map.cell_cols
@@ -115,7 +124,8 @@ class DistanceOracle:
             (blocked cells read `UNREACHABLE` and point at themselves).
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
-        dist = self._distances(self.grid_map.move_graph(self.connectivity, blocked), goals)
+        graph = self.grid_map.move_graph(self.connectivity, blocked, self.diagonal_corners)
+        dist = self._distances(graph, goals)
         return dist, self._next_cells(dist, goals)
 
     def _evict(self, live: np.ndarray) -> None:
@@ -190,18 +200,22 @@ _SHARED_MAX = 8
 _WARM_BYTES = 256 << 20
 
 
-def shared_oracle(grid_map: GridMap, connectivity: int) -> DistanceOracle:
-    """One oracle per distinct map and connectivity in this process, warmed when it fits.
+def shared_oracle(
+    grid_map: GridMap, connectivity: int, diagonal_corners: str = "cut"
+) -> DistanceOracle:
+    """One oracle per distinct map, connectivity and corner rule in this process, warmed when it fits.
 
     Worlds of the same scenario (several envs per EnvRunner, evaluation envs) share the tables
     instead of each computing and storing its own.
     """
-    key = (grid_map.obstacles.shape, grid_map.obstacles.tobytes(), connectivity)
+    key = (grid_map.obstacles.shape, grid_map.obstacles.tobytes(), connectivity, diagonal_corners)
     oracle = _SHARED.get(key)
     if oracle is None:
         if len(_SHARED) >= _SHARED_MAX:
             _SHARED.pop(next(iter(_SHARED)))
-        oracle = _SHARED[key] = DistanceOracle(grid_map, connectivity)
+        oracle = _SHARED[key] = DistanceOracle(
+            grid_map, connectivity, diagonal_corners=diagonal_corners
+        )
         if oracle.fits_all_goals() and 8 * grid_map.free_cells.size * grid_map.num_cells <= (
             _WARM_BYTES
         ):

@@ -64,8 +64,9 @@ class DynamicObstacles:
         if trail_length < 1:
             raise ValueError(f"trail_length must be at least 1, got {trail_length}")
         self.trail_length = trail_length
-        self._neighbours = grid_map.neighbours(oracle.connectivity)
-        self._components = grid_map.components(oracle.connectivity)
+        # The oracle's move rules (connectivity, diagonal corners) are the obstacles' too.
+        self._neighbours = grid_map.neighbours(oracle.connectivity, oracle.diagonal_corners)
+        self._components = grid_map.components(oracle.connectivity, oracle.diagonal_corners)
 
     def reset(
         self,

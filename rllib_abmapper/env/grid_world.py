@@ -4,7 +4,8 @@ Pure numpy: no Ray, no torch. The RLlib front-ends in `rllib_abmapper.multi_agen
 
 Step rules (SPEC section 2). Dynamic obstacles move first, then all agents at once. An agent's move
 fails, and the agent stays where it is, when the target cell
-  * is off the map or a static obstacle (static collision),
+  * is off the map or a static obstacle, or, with `diagonal_corners: forbid`, the move is a
+    diagonal past a static obstacle's corner (static collision),
   * was held by a dynamic obstacle at the previous step or is entered by one now, or the move
     crosses an obstacle's diagonal move (dynamic collision),
   * was held by an agent at the previous step, is targeted by another agent, or the move crosses
@@ -113,6 +114,9 @@ def build_map(config: EnvConfig) -> tuple[GridMap, np.ndarray | None, np.ndarray
                 config.map_width,
                 config.obstacle_density,
                 config.map_seed,
+                loop_fraction=config.maze_loop_fraction,
+                room_size=config.room_size,
+                doors_per_wall=config.doors_per_wall,
             )
         except ValueError as err:
             raise ConfigError(f"env_config: {err}") from None
@@ -147,8 +151,8 @@ class GridWorld:
         self.num_agents = n = cfg.num_agents
         self.deltas = action_deltas(cfg.connectivity)
         self.num_actions = len(self.deltas)
-        self._neighbours = gm.neighbours(cfg.connectivity)
-        self._components = gm.components(cfg.connectivity)
+        self._neighbours = gm.neighbours(cfg.connectivity, cfg.diagonal_corners)
+        self._components = gm.components(cfg.connectivity, cfg.diagonal_corners)
         self._fixed: tuple[np.ndarray, np.ndarray] | None = None
         if fixed_starts is not None and fixed_goals is not None:
             if len(fixed_starts) != n:
@@ -188,7 +192,7 @@ class GridWorld:
                 f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "
                 f"{free} free cells; allowed: {allowed}"
             )
-        self.oracle = shared_oracle(gm, cfg.connectivity)
+        self.oracle = shared_oracle(gm, cfg.connectivity, cfg.diagonal_corners)
         # Around finished agents only where they stay on the grid.
         planning = cfg.route_planning if cfg.finished_agents == "block" else "static"
         self.routes = AgentRoutes(self.oracle, planning)

@@ -1,10 +1,22 @@
-"""Seeded map generation: warehouse shelf layouts, uniform random obstacles and empty maps.
+"""Seeded map generation: warehouse shelves, random obstacles, empty maps, mazes, rooms with doors.
 
-Every generated map hits its obstacle density to within half a cell (`round(density * H * W)`
-obstacle cells exactly) and its free cells form a single 4-connected component (hence also a
-single 8-connected one), so any free start can reach any free goal.
+Every generated map's free cells form a single 4-connected component (hence also a single
+8-connected one, under either `diagonal_corners` rule), so any free start can reach any free goal.
+`warehouse` and `random` hit their obstacle density to within half a cell (`round(density * H *
+W)` obstacle cells exactly); `maze` and `rooms` have the density their structure gives and ignore
+`obstacle_density`:
 
-The generators share one repair step: free pockets cut off from the largest free component are
+* `maze`: 1-wide corridors. Maze cells sit at even (row, col); the wall cell between two
+  neighbouring maze cells is opened on a random spanning tree (a minimum spanning tree of random
+  edge weights), then a `loop_fraction` share of the walls it left closed is opened too, which
+  makes loops (0: a perfect maze, one path between any two cells; 1: a lattice of corridors
+  around single-cell pillars). Cells at odd (row, col) are always walls, so no 2 x 2 block is
+  free anywhere; an even side leaves its last row or column wall.
+* `rooms`: rooms of `room_size` x `room_size` free cells separated by 1-thick walls (the last
+  room of a row or column takes what is left of the side), with `doors_per_wall` 1-wide doors at
+  random places in each wall between two neighbouring rooms.
+
+The warehouse and random generators share one repair step: free pockets cut off from the largest free component are
 filled, surplus obstacles are removed from the free space's frontier (which can only grow the
 component), and missing obstacles are added on cells whose free 4-neighbours stay joined through
 their own 3x3 ring (which cannot split the component).
@@ -15,11 +27,14 @@ from __future__ import annotations
 from numbers import Integral, Real
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
 
 from rllib_abmapper.env.grid_map import GridMap
 
-MAP_GENERATORS = ("warehouse", "random", "empty")
+MAP_GENERATORS = ("warehouse", "random", "empty", "maze", "rooms")
+#: Smallest room side of the `rooms` generator (a 1-cell room is a corridor junction).
+MIN_ROOM_SIZE = 2
 MAX_OBSTACLE_DENSITY = 0.6
 
 # The 8 neighbours in ring order (each 4-adjacent to the next): N, NE, E, SE, S, SW, W, NW.
@@ -318,24 +333,160 @@ def empty_map(height: int, width: int) -> GridMap:
     return GridMap(np.zeros((height, width), dtype=bool), name=f"empty-{height}x{width}")
 
 
+def _check_integer(name: str, value: int, low: int, high: int | None = None) -> None:
+    allowed = f"{low} to {high}" if high is not None else f">= {low}"
+    if (
+        not isinstance(value, Integral)
+        or isinstance(value, bool)
+        or value < low
+        or (high is not None and value > high)
+    ):
+        raise ValueError(f"{name} must be an integer, allowed: {allowed}; got {value!r}")
+
+
+def maze_map(height: int, width: int, loop_fraction: float, seed: int) -> GridMap:
+    """A maze of 1-wide corridors with loops (module docstring).
+
+    Args:
+        height: number of rows (>= 2).
+        width: number of columns (>= 2).
+        loop_fraction: share, in [0, 1], of the walls between maze cells that the spanning tree
+            leaves closed and that are opened anyway.
+        seed: the random seed; the same arguments always give the same map.
+
+    Returns:
+        The map, named `maze-{H}x{W}-l{loop_fraction:.2f}-s{seed}`.
+
+    Raises:
+        ValueError: for sizes < 2 or a loop fraction outside [0, 1].
+        TypeError: for a non-integer seed.
+    """
+    _check_args(height, width, 0.0, seed)
+    if (
+        not isinstance(loop_fraction, Real)
+        or isinstance(loop_fraction, bool)
+        or not 0.0 <= float(loop_fraction) <= 1.0
+    ):
+        raise ValueError(f"maze_loop_fraction must be a number in [0, 1], got {loop_fraction!r}")
+    rng = np.random.default_rng(seed)
+    ch, cw = (height + 1) // 2, (width + 1) // 2  # maze cells per column and per row
+    node = np.arange(ch * cw).reshape(ch, cw)
+    # Edges between maze cells: (node a, node b, wall row, wall col), across then down.
+    i, j = np.indices((ch, cw - 1))
+    across = np.stack([node[:, :-1].ravel(), node[:, 1:].ravel(), 2 * i.ravel(), 2 * j.ravel() + 1])
+    i, j = np.indices((ch - 1, cw))
+    down = np.stack([node[:-1].ravel(), node[1:].ravel(), 2 * i.ravel() + 1, 2 * j.ravel()])
+    a, b, wall_r, wall_c = np.concatenate([across, down], axis=1)
+    obstacles = np.ones((height, width), dtype=bool)
+    obstacles[::2, ::2] = False
+    if a.size:
+        # Weights in [1, 2): csgraph reads a zero weight as a missing edge.
+        weights = 1.0 + rng.random(a.size)
+        graph = sparse.coo_matrix((weights, (a, b)), shape=(node.size, node.size)).tocsr()
+        tree = csgraph.minimum_spanning_tree(graph).tocoo()
+        # An edge is in the tree when its (low node, high node) key is among the tree's keys.
+        keys = np.minimum(a, b) * node.size + np.maximum(a, b)
+        tree_keys = np.minimum(tree.row, tree.col) * node.size + np.maximum(tree.row, tree.col)
+        opened = np.isin(keys, tree_keys)
+        closed = np.flatnonzero(~opened)
+        extra = round(float(loop_fraction) * closed.size)
+        opened[rng.choice(closed, size=extra, replace=False)] = True
+        obstacles[wall_r[opened], wall_c[opened]] = False
+    return GridMap(obstacles, name=f"maze-{height}x{width}-l{float(loop_fraction):.2f}-s{seed}")
+
+
+def _room_bands(side: int, room_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wall positions along one side, and each cell's band index (rooms numbered along it)."""
+    walls = np.arange(room_size, side - 1, room_size + 1)
+    band = np.searchsorted(walls, np.arange(side), side="left")
+    return walls, band, np.isin(np.arange(side), walls)
+
+
+def rooms_map(height: int, width: int, room_size: int, doors_per_wall: int, seed: int) -> GridMap:
+    """Square rooms separated by 1-thick walls with doors (module docstring).
+
+    Args:
+        height: number of rows (>= 2).
+        width: number of columns (>= 2).
+        room_size: free cells along each side of a room, from 2 up to `max(H, W) - 2` (at least
+            one wall).
+        doors_per_wall: 1-wide doors in each wall between two neighbouring rooms (>= 1; a wall
+            shorter than that is opened along its whole length).
+        seed: the random seed; the same arguments always give the same map.
+
+    Returns:
+        The map, named `rooms-{H}x{W}-r{room_size}-d{doors_per_wall}-s{seed}`.
+
+    Raises:
+        ValueError: for sizes < 2, a room size outside its range or fewer than one door.
+        TypeError: for a non-integer seed.
+    """
+    _check_args(height, width, 0.0, seed)
+    largest = max(height, width) - 2
+    if largest < MIN_ROOM_SIZE:
+        raise ValueError(
+            f"map_generator rooms needs a side of at least {MIN_ROOM_SIZE + 2} cells for one "
+            f"wall, got {height} x {width}"
+        )
+    _check_integer(f"room_size (on a {height} x {width} map)", room_size, MIN_ROOM_SIZE, largest)
+    _check_integer("doors_per_wall", doors_per_wall, 1)
+    rng = np.random.default_rng(seed)
+    wall_rows, row_band, is_wall_row = _room_bands(height, room_size)
+    wall_cols, col_band, is_wall_col = _room_bands(width, room_size)
+    obstacles = np.zeros((height, width), dtype=bool)
+    obstacles[wall_rows, :] = True
+    obstacles[:, wall_cols] = True
+    # Door candidates: wall cells off the crossings. A cell of wall row k (between row bands k
+    # and k + 1) joins the rooms above and below it; its wall segment is (k, its column band).
+    rr, cc = np.nonzero(obstacles & ~(is_wall_row[:, None] & is_wall_col[None, :]))
+    horizontal = is_wall_row[rr]
+    n_bands = max(row_band.max(), col_band.max()) + 1
+    segment = np.where(
+        horizontal,
+        row_band[rr] * n_bands + col_band[cc],
+        n_bands * n_bands + col_band[cc] * n_bands + row_band[rr],
+    )
+    # The `doors_per_wall` lowest random keys of each segment become doors.
+    order = np.lexsort((rng.random(rr.size), segment))
+    sorted_seg = segment[order]
+    first = np.searchsorted(sorted_seg, sorted_seg, side="left")
+    rank = np.arange(order.size) - first
+    door = order[rank < doors_per_wall]
+    obstacles[rr[door], cc[door]] = False
+    return GridMap(obstacles, name=f"rooms-{height}x{width}-r{room_size}-d{doors_per_wall}-s{seed}")
+
+
 def generate_map(
-    generator: str, height: int, width: int, obstacle_density: float, seed: int
+    generator: str,
+    height: int,
+    width: int,
+    obstacle_density: float,
+    seed: int,
+    *,
+    loop_fraction: float = 0.2,
+    room_size: int = 7,
+    doors_per_wall: int = 1,
 ) -> GridMap:
     """Builds a map with the named generator.
 
     Args:
-        generator: one of `MAP_GENERATORS`: "warehouse", "random" or "empty" (which ignores the
-            density and seed, though they are still validated).
+        generator: one of `MAP_GENERATORS`: "warehouse", "random", "empty" (which ignores the
+            density and seed, though they are still validated), "maze" or "rooms" (which ignore
+            the density).
         height: number of rows (>= 2).
         width: number of columns (>= 2).
         obstacle_density: share of obstacle cells, in [0, 0.6).
         seed: the random seed.
+        loop_fraction: `maze_map`'s share of extra opened walls (env `maze_loop_fraction`).
+        room_size: `rooms_map`'s room side (env `room_size`).
+        doors_per_wall: `rooms_map`'s doors per wall (env `doors_per_wall`).
 
     Returns:
         The generated map.
 
     Raises:
-        ValueError: for an unknown generator, sizes < 2 or a density outside [0, 0.6).
+        ValueError: for an unknown generator, sizes < 2, a density outside [0, 0.6) or a
+            family parameter out of its range.
         TypeError: for a non-integer seed.
     """
     if generator not in MAP_GENERATORS:
@@ -347,4 +498,8 @@ def generate_map(
         return warehouse_map(height, width, obstacle_density, seed)
     if generator == "random":
         return random_map(height, width, obstacle_density, seed)
+    if generator == "maze":
+        return maze_map(height, width, loop_fraction, seed)
+    if generator == "rooms":
+        return rooms_map(height, width, room_size, doors_per_wall, seed)
     return empty_map(height, width)
