@@ -96,6 +96,11 @@ def test_wrong_reward_type_names_the_nested_field():
         ("finished_agents", "explode"),
         ("z_neighbours", 0),
         ("team_reward", "max"),
+        ("diagonal_corners", "squeeze"),
+        ("maze_loop_fraction", 1.5),
+        ("maze_loop_fraction", -0.1),
+        ("room_size", 1),
+        ("doors_per_wall", 0),
     ],
 )
 def test_out_of_range_values_name_the_field(field, value):
@@ -117,9 +122,17 @@ def test_unknown_scenario_lists_the_presets():
 
 def test_unknown_map_generator():
     message = raises_naming(
-        "env_config.map_generator", {"scenario": "tiny", "map_generator": "maze"}
+        "env_config.map_generator", {"scenario": "tiny", "map_generator": "cave"}
     )
-    assert "warehouse" in message
+    assert all(name in message for name in ("warehouse", "random", "empty", "maze", "rooms"))
+
+
+def test_rooms_larger_than_the_map_name_room_size_and_its_range():
+    message = raises_naming(
+        "room_size",
+        {"map_generator": "rooms", "map_height": 32, "map_width": 20, "room_size": 31},
+    )
+    assert "2 to 30" in message and "\n" not in message
 
 
 def test_observation_not_in_the_allowed_values():

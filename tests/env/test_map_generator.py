@@ -2,6 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 
 from rllib_abmapper.env.grid_map import GridMap
@@ -9,7 +11,9 @@ from rllib_abmapper.env.map_generator import (
     MAP_GENERATORS,
     empty_map,
     generate_map,
+    maze_map,
     random_map,
+    rooms_map,
     warehouse_map,
 )
 
@@ -77,7 +81,7 @@ def test_names_and_empty():
 
 
 def test_generate_map_dispatch():
-    assert MAP_GENERATORS == ("warehouse", "random", "empty")
+    assert MAP_GENERATORS == ("warehouse", "random", "empty", "maze", "rooms")
     for name in MAP_GENERATORS:
         gm = generate_map(name, 12, 14, 0.2, 5)
         assert gm.obstacles.shape == (12, 14)
@@ -89,8 +93,8 @@ def test_generate_map_dispatch():
 
 
 def test_generate_map_errors():
-    with pytest.raises(ValueError, match=r"map_generator.*warehouse, random, empty"):
-        generate_map("maze", 10, 10, 0.2, 0)
+    with pytest.raises(ValueError, match=r"map_generator.*warehouse, random, empty, maze, rooms"):
+        generate_map("cave", 10, 10, 0.2, 0)
     for density in (-0.1, 0.6, 0.9):
         with pytest.raises(ValueError, match="obstacle_density"):
             generate_map("warehouse", 10, 10, density, 0)
@@ -100,3 +104,147 @@ def test_generate_map_errors():
         warehouse_map(10, 1, 0.2, 0)
     with pytest.raises(ValueError, match="height"):
         empty_map(0, 5)
+
+
+# ------------------------------------------------------------------------------------------------
+# Mazes and rooms
+
+
+def _one_component(gm: GridMap) -> bool:
+    _, components = ndimage.label(~gm.obstacles, structure=CROSS)
+    return components == 1
+
+
+def _free_2x2_blocks(gm: GridMap) -> int:
+    free = ~gm.obstacles
+    return int((free[:-1, :-1] & free[1:, :-1] & free[:-1, 1:] & free[1:, 1:]).sum())
+
+
+def _four_edges(gm: GridMap) -> int:
+    free = ~gm.obstacles
+    return int((free[:, :-1] & free[:, 1:]).sum() + (free[:-1] & free[1:]).sum())
+
+
+@pytest.mark.parametrize("family", ["maze", "rooms"])
+def test_new_families_are_deterministic_per_seed_and_differ_across_seeds(family):
+    a = generate_map(family, 33, 33, 0.0, 7)
+    np.testing.assert_array_equal(a.obstacles, generate_map(family, 33, 33, 0.0, 7).obstacles)
+    others = [generate_map(family, 33, 33, 0.0, s).obstacles for s in range(8, 12)]
+    assert all(not np.array_equal(a.obstacles, o) for o in others)
+
+
+def test_maze_corridors_are_one_wide_and_connected():
+    for seed in range(5):
+        gm = maze_map(33, 33, 0.2, seed)
+        assert _one_component(gm)
+        assert _free_2x2_blocks(gm) == 0
+        assert 0.3 < gm.obstacle_density < 0.5  # corridors and walls, not open space
+
+
+def test_maze_loop_fraction_zero_is_a_tree_and_one_opens_every_wall():
+    tree = maze_map(33, 33, 0.0, 3)
+    free = int((~tree.obstacles).sum())
+    assert _one_component(tree) and _four_edges(tree) == free - 1  # connected, no cycle
+    lattice = maze_map(33, 33, 1.0, 3)
+    # Every cell with an even row or column is free; pillars at odd (row, col).
+    rows, cols = np.indices((33, 33))
+    np.testing.assert_array_equal(lattice.obstacles, (rows % 2 == 1) & (cols % 2 == 1))
+    loops = [_four_edges(maze_map(33, 33, f, 3)) for f in (0.0, 0.2, 0.5, 1.0)]
+    assert loops == sorted(loops) and len(set(loops)) == 4
+
+
+def test_rooms_have_the_given_size_and_doors_in_every_wall():
+    for doors in (1, 2, 3):
+        gm = rooms_map(32, 32, 7, doors, 0)
+        assert _one_component(gm)
+        grid = gm.obstacles
+        walls = [7, 15, 23]  # the last band, rows 24-31, takes the rest of the side
+        bands = [(0, 7), (8, 15), (16, 23), (24, 32)]
+        for r0, r1 in bands:
+            for c0, c1 in bands:
+                assert not grid[r0:r1, c0:c1].any()  # each room is free
+        for w in walls:
+            for c0, c1 in bands:  # the wall between rooms (above, below) at these columns
+                assert int((~grid[w, c0:c1]).sum()) == doors
+                assert int((~grid[c0:c1, w]).sum()) == doors
+        assert grid[np.ix_(walls, walls)].all()  # crossings stay walls
+
+
+def test_rooms_wall_shorter_than_its_doors_opens_fully():
+    gm = rooms_map(12, 12, 2, 5, 1)  # walls of 2 cells between rooms of 2 x 2
+    assert _one_component(gm)
+    assert int((~gm.obstacles[2, 0:2]).sum()) == 2
+
+
+def test_rooms_and_maze_errors_name_the_parameter():
+    with pytest.raises(ValueError, match=r"room_size .*allowed: 2 to 30"):
+        rooms_map(32, 32, 31, 1, 0)
+    with pytest.raises(ValueError, match=r"doors_per_wall .*allowed: >= 1"):
+        rooms_map(32, 32, 7, 0, 0)
+    with pytest.raises(ValueError, match=r"map_generator rooms needs a side of at least 4"):
+        rooms_map(3, 3, 2, 1, 0)
+    with pytest.raises(ValueError, match=r"maze_loop_fraction .*\[0, 1\]"):
+        maze_map(33, 33, 1.5, 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    height=st.integers(2, 70),
+    width=st.integers(2, 70),
+    loop_fraction=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_maze_any_size_is_connected_one_wide_and_seeded(height, width, loop_fraction, seed):
+    gm = generate_map("maze", height, width, 0.0, seed, loop_fraction=loop_fraction)
+    assert gm.obstacles.shape == (height, width)
+    assert _one_component(gm) and _free_2x2_blocks(gm) == 0
+    again = generate_map("maze", height, width, 0.0, seed, loop_fraction=loop_fraction)
+    np.testing.assert_array_equal(gm.obstacles, again.obstacles)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    height=st.integers(4, 70),
+    width=st.integers(4, 70),
+    data=st.data(),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_rooms_any_size_is_connected_and_seeded(height, width, data, seed):
+    room_size = data.draw(st.integers(2, max(height, width) - 2), label="room_size")
+    doors = data.draw(st.integers(1, 4), label="doors_per_wall")
+    gm = rooms_map(height, width, room_size, doors, seed)
+    assert gm.obstacles.shape == (height, width)
+    assert _one_component(gm)
+    # Walls every room_size + 1 cells, never on the last row or column; each wall segment
+    # between two rooms has its doors, or is all door when shorter than that.
+    wall_rows = list(range(room_size, height - 1, room_size + 1))
+    wall_cols = list(range(room_size, width - 1, room_size + 1))
+    on_wall = np.zeros((height, width), dtype=bool)
+    on_wall[wall_rows] = True
+    on_wall[:, wall_cols] = True
+    assert not (gm.obstacles & ~on_wall).any()
+    pairs = ((wall_rows, wall_cols, gm.obstacles), (wall_cols, wall_rows, gm.obstacles.T))
+    for lines, crossing, grid in pairs:
+        across = np.setdiff1d(np.arange(grid.shape[1]), crossing)
+        for seg in np.split(across, np.flatnonzero(np.diff(across) > 1) + 1):
+            for line in lines:
+                assert int((~grid[line, seg]).sum()) == min(doors, seg.size)
+    np.testing.assert_array_equal(
+        gm.obstacles, rooms_map(height, width, room_size, doors, seed).obstacles
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    generator=st.sampled_from(["warehouse", "random"]),
+    height=st.integers(2, 60),
+    width=st.integers(2, 60),
+    density=st.floats(0.0, 0.55),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_density_families_any_size_hit_the_density_in_one_component(
+    generator, height, width, density, seed
+):
+    gm = generate_map(generator, height, width, density, seed)
+    assert int(gm.obstacles.sum()) == round(density * height * width)
+    assert _one_component(gm)

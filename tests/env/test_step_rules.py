@@ -228,6 +228,68 @@ def test_moving_next_to_a_dynamic_obstacle_is_fine():
 
 
 # ------------------------------------------------------------------------------------------------
+# Diagonal moves past static corners (diagonal_corners)
+
+# Two walls touching at a corner between the agent (1, 1) and its goal (2, 2); the long way round
+# runs along the right edge.
+SQUEEZE = "....\n.A#.\n.#a.\n...."
+# One wall beside the diagonal from (1, 1) to (2, 2).
+CORNER = "....\n.A#.\n..a.\n...."
+
+
+@pytest.mark.parametrize("map_ascii", [SQUEEZE, CORNER])
+def test_cut_lets_a_diagonal_pass_static_corners(map_ascii):
+    world = make_world(map_ascii, 1, rewards=NO_ROUTE)
+    assert world.initial_distance.tolist() == [1]
+    out = act(world, DOWN_RIGHT)
+    assert pos(world, 0) == (2, 2)
+    assert out.rewards.tolist() == approx([MOVE + GOAL])
+    assert collisions(world) == (0, 0, 0)
+
+
+@pytest.mark.parametrize(("map_ascii", "detour"), [(SQUEEZE, 6), (CORNER, 2)])
+def test_forbid_makes_a_diagonal_past_a_static_corner_a_static_collision(map_ascii, detour):
+    world = make_world(map_ascii, 1, rewards=NO_ROUTE, diagonal_corners="forbid")
+    assert world.initial_distance.tolist() == [detour]  # the route goes round the corner
+    out = act(world, DOWN_RIGHT)
+    assert pos(world, 0) == (1, 1)
+    assert out.rewards.tolist() == approx([MOVE + STATIC])
+    assert collisions(world) == (1, 0, 0)
+    assert world.neighbours[1 * 4 + 1, DOWN_RIGHT] == -1
+
+
+def test_forbid_keeps_diagonals_with_both_side_cells_free():
+    world = make_world("A..\n...\n..a", 1, diagonal_corners="forbid")
+    assert world.initial_distance.tolist() == [2]  # (0, 0) -> (2, 2): two diagonal steps
+    act(world, DOWN_RIGHT)
+    assert pos(world, 0) == (1, 1) and collisions(world) == (0, 0, 0)
+
+
+def test_forbid_applies_to_dynamic_obstacles():
+    # The obstacle at (1, 1) heads for (2, 2) past the squeeze: one diagonal step with `cut`,
+    # never a corner-cutting move with `forbid`.
+    moves = {}
+    for corners in ("cut", "forbid"):
+        world = scripted(
+            SQUEEZE.replace("A", ".").replace("a", "."),
+            [[0, 0]],
+            [[3, 0]],
+            [[1, 1]],
+            [[2, 2]],
+            diagonal_corners=corners,
+            budget_factor=100.0,
+        )
+        cells = [int(world.obstacle_cells[0])]
+        for _ in range(6):
+            act(world, STAY)
+            cells.append(int(world.obstacle_cells[0]))
+        moves[corners] = world.grid_map.corner_cells(np.array(cells[:-1]), np.array(cells[1:]))
+        assert 2 * 4 + 2 in cells  # it gets there either way
+    assert moves["cut"][0] == 2
+    assert not moves["forbid"].any()
+
+
+# ------------------------------------------------------------------------------------------------
 # Action costs, goal, oscillation, off-route, scale
 
 
