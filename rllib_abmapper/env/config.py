@@ -70,7 +70,7 @@ class EnvConfig(BaseModel):
     obstacle_density: float = Field(0.27, ge=0.0, lt=0.6)
     # Family parameters (env/map_generator.py; maze and rooms ignore obstacle_density): the share
     # of a maze's closed walls opened to make loops, and the rooms' side and doors per wall.
-    maze_loop_fraction: float = Field(0.2, ge=0.0, le=1.0)
+    maze_loop_fraction: float = Field(0.1, ge=0.0, le=1.0)
     room_size: int = Field(7, ge=2, le=MAX_MAP_SIDE)
     doors_per_wall: int = Field(1, ge=1, le=MAX_MAP_SIDE)
     map_seed: int = 0

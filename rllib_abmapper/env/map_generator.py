@@ -463,7 +463,7 @@ def generate_map(
     obstacle_density: float,
     seed: int,
     *,
-    loop_fraction: float = 0.2,
+    loop_fraction: float = 0.1,
     room_size: int = 7,
     doors_per_wall: int = 1,
 ) -> GridMap:
