@@ -8,6 +8,13 @@ off-map cells and finished agents; channels 1 and 2 mark other agents and dynami
 them zero probability removes collisions without removing any choice that could succeed. Moves
 into cells that are free now but contested by another unit's move are left alone: whether they
 fail depends on the others' actions.
+
+The observation does not say which corner rule the world plays (`diagonal_corners`), so the
+module's `model_config.diagonal_corners` does, filled from the env config when the algorithm is
+configured (`fill_diagonal_corners`). With `forbid` a diagonal is also masked when either cell it
+passes reads as blocked in channel 0. That channel also marks finished agents, which do not stop a
+diagonal, so this masks a few moves past finished agents that would succeed: the price of
+reading the rule off the observation alone.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from pydantic import BeforeValidator, Field
 from torch import nn
 
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.env.grid_map import action_deltas
+from rllib_abmapper.env.grid_map import DIAGONAL_CORNERS, action_deltas
 from rllib_abmapper.env.observations import (
     AGENT_CHANNEL,
     DEFAULT_NUM_CHANNELS,
@@ -57,23 +64,37 @@ class BlockedMoveMask(nn.Module):
             obstacle stands on now).
         deltas: `(A, 2)` (row, col) offsets of the actions, action 0 staying.
         view: window side `V`.
+        diagonal_corners: `cut` or `forbid`, the world's rule (module docstring).
     """
 
-    def __init__(self, mode: str, deltas: torch.Tensor, view: int):
+    def __init__(self, mode: str, deltas: torch.Tensor, view: int, diagonal_corners: str = "cut"):
         super().__init__()
         if mode not in MASK_MODES[1:]:
             raise ValueError(f"mode must be one of {MASK_MODES[1:]}, got {mode!r}")
+        if diagonal_corners not in DIAGONAL_CORNERS:
+            raise ValueError(
+                f"diagonal_corners must be one of {DIAGONAL_CORNERS}, got {diagonal_corners!r}"
+            )
         self.mode = mode
+        self.forbid_corners = diagonal_corners == "forbid"
         r = view // 2
         # Flat index, in the (V, V) window, of the cell each action moves to.
         self.register_buffer(
             "target_cells", (r + deltas[:, 0]) * view + (r + deltas[:, 1]), persistent=False
         )
+        # The two cells a diagonal passes, (dr, 0) and (0, dc); only diagonals read them.
+        sides = torch.stack([(r + deltas[:, 0]) * view + r, r * view + (r + deltas[:, 1])], dim=1)
+        self.register_buffer("side_cells", sides, persistent=False)  # (A, 2)
+        self.register_buffer("diagonal", (deltas != 0).all(dim=1), persistent=False)  # (A,)
 
     def blocked(self, grid: torch.Tensor) -> torch.Tensor:
         """`(B, N, A)` bool: the move is certain to fail. `grid` is `(B, N, C, V, V)`."""
         cells = grid.flatten(3)[..., self.target_cells]  # (B, N, C, A)
         blocked = cells[:, :, STATIC_CHANNEL] > 0.5
+        if self.forbid_corners:
+            static = grid[:, :, STATIC_CHANNEL].flatten(2)  # (B, N, V * V)
+            beside = static[..., self.side_cells] > 0.5  # (B, N, A, 2)
+            blocked = blocked | (beside.any(dim=-1) & self.diagonal)
         if self.mode == "occupied":
             # Agents and dynamic obstacles: two adjacent channels, one slice.
             moving = cells[:, :, AGENT_CHANNEL : OBSTACLE_CHANNEL + 1]
@@ -87,9 +108,11 @@ class BlockedMoveMask(nn.Module):
 
 
 def build_move_mask(
-    mode: str, num_channels: int, view: int, num_actions: int
+    mode: str, num_channels: int, view: int, num_actions: int, diagonal_corners: str = "cut"
 ) -> BlockedMoveMask | None:
     """The mask a module's `model_config.mask_blocked_moves` asks for (None for `none`).
+
+    `diagonal_corners` is the module's `model_config.diagonal_corners` (module docstring).
 
     Raises:
         ConfigError: the observation is not the 5-channel `default` encoding the mask reads.
@@ -102,7 +125,17 @@ def build_move_mask(
             f"channels, channel {STATIC_CHANNEL} static), got {num_channels} channels"
         )
     deltas = torch.as_tensor(action_deltas(4 if num_actions == 5 else 8))
-    return BlockedMoveMask(mode, deltas, view)
+    return BlockedMoveMask(mode, deltas, view, diagonal_corners)
+
+
+def fill_diagonal_corners(model_config: dict[str, Any], env_corners: str) -> dict[str, Any]:
+    """`model_config` with the env's `diagonal_corners` where it forbids and the user set none.
+
+    The paper's `cut` stays implicit, so configs and checkpoints of that rule are unchanged.
+    """
+    if env_corners == "cut" or "diagonal_corners" in model_config:
+        return model_config
+    return {**model_config, "diagonal_corners": env_corners}
 
 
 def mask_moves(

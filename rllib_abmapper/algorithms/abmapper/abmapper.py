@@ -26,6 +26,7 @@ from rllib_abmapper.algorithms.team.team_config import (
     set_team_defaults,
 )
 from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.models.move_mask import fill_diagonal_corners
 from rllib_abmapper.names import ENV_NAMES
 
 # TEAM_POLICY and map_to_team stay importable here: checkpoints pickle the policy mapping by
@@ -138,6 +139,7 @@ class ABMapperConfig(PPOConfig):
             # The attention critic's z belongs to the scenario unless the user set it.
             if "z_neighbours" not in self._model_config:
                 self._model_config = {**self._model_config, "z_neighbours": env_cfg.z_neighbours}
+            self._model_config = fill_diagonal_corners(self._model_config, env_cfg.diagonal_corners)
         parse_model_config(self._model_config)
 
 

@@ -55,6 +55,8 @@ class ABMapperModelConfig(BaseModel):
             `default` observation marks: walls, off-map, finished agents) or `occupied` (also
             cells another agent or a dynamic obstacle stands on now). `true` means `static`,
             `false` `none`.
+        diagonal_corners: the world's corner rule the mask follows, `cut` or `forbid`
+            (`models.move_mask`; filled from the env config where it forbids).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -70,6 +72,7 @@ class ABMapperModelConfig(BaseModel):
     attention_heads: int = Field(4, ge=1)
     attention_dim: int = Field(64, ge=4)
     mask_blocked_moves: MaskMode = "none"
+    diagonal_corners: str = Field("cut", pattern="^(cut|forbid)$")
 
 
 def parse_model_config(raw: dict[str, Any] | None) -> ABMapperModelConfig:
@@ -126,7 +129,9 @@ class ABMapperTorchRLModule(
             nn.Linear(cfg.hidden, self.num_actions),
         )
         self._dist_cls = team_categorical(self.num_actions)
-        self.move_mask = build_move_mask(cfg.mask_blocked_moves, c, v, self.num_actions)
+        self.move_mask = build_move_mask(
+            cfg.mask_blocked_moves, c, v, self.num_actions, cfg.diagonal_corners
+        )
         if self.inference_only:
             return
         self.critic_encoder = ObservationEncoder(cfg.critic_encoder, c, v, d, cfg.hidden)

@@ -36,6 +36,7 @@ from rllib_abmapper.algorithms.mapper.mapper_rl_module import (
 )
 from rllib_abmapper.algorithms.team.team_config import set_team_defaults
 from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.models.move_mask import fill_diagonal_corners
 from rllib_abmapper.names import ENV_NAMES
 
 
@@ -113,7 +114,8 @@ class MapperConfig(PPOConfig):
         if errors:
             raise ConfigError("Mapper config: " + "; ".join(errors))
         if self.env in ENV_NAMES.values():
-            make_env_config(self.env_config)
+            env_cfg = make_env_config(self.env_config)
+            self._model_config = fill_diagonal_corners(self._model_config, env_cfg.diagonal_corners)
         parse_mapper_model_config(self._model_config)
 
 

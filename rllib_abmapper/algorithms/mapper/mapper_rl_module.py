@@ -43,6 +43,7 @@ class MapperModelConfig(BaseModel):
         encoder: per-agent encoder layout, `mlp`, `light` or `paper` (`models.encoders`).
         hidden: per-agent feature size (64 in the paper).
         mask_blocked_moves: `none`, `static` or `occupied`, as for AB-Mapper (`models.move_mask`).
+        diagonal_corners: the world's corner rule the mask follows, as for AB-Mapper.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -50,6 +51,7 @@ class MapperModelConfig(BaseModel):
     encoder: str = Field("mlp", pattern="^(mlp|light|paper)$")
     hidden: int = Field(64, ge=8)
     mask_blocked_moves: MaskMode = "none"
+    diagonal_corners: str = Field("cut", pattern="^(cut|forbid)$")
 
 
 def check_model_keys(raw: dict[str, Any] | None, allowed: set[str], method: str) -> dict:
@@ -95,7 +97,9 @@ class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI
             self.num_actions,
         )  # fmt: skip
         self._dist_cls = team_categorical(self.num_actions)
-        self.move_mask = build_move_mask(cfg.mask_blocked_moves, c, v, self.num_actions)
+        self.move_mask = build_move_mask(
+            cfg.mask_blocked_moves, c, v, self.num_actions, cfg.diagonal_corners
+        )
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits; agent i's from its own observation and its own weights."""
@@ -139,6 +143,7 @@ MAPPER_ATTENTION_KEYS = {
     "attention_heads",
     "attention_dim",
     "mask_blocked_moves",
+    "diagonal_corners",
 }
 #: AB-Mapper `model_config` keys that Mapper + BicNet uses (no critic keys).
 MAPPER_BICNET_KEYS = {
@@ -148,6 +153,7 @@ MAPPER_BICNET_KEYS = {
     "rnn_hidden",
     "agent_order",
     "mask_blocked_moves",
+    "diagonal_corners",
 }
 
 
