@@ -58,6 +58,7 @@ def assert_same_greedy(module, exported, batch, seed):
         (".pt", {"communication": "none", "encoder": "paper"}),
         (".onnx", {"encoder": "light", "mask_blocked_moves": True}),
         (".pt", {"mask_blocked_moves": True}),
+        (".onnx", {"mask_blocked_moves": "occupied", "diagonal_corners": "forbid"}),
     ],
 )
 def test_exported_actor_equals_module_with_dynamic_batch(tmp_path, suffix, model_config):
