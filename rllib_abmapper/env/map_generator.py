@@ -35,6 +35,8 @@ from rllib_abmapper.env.grid_map import GridMap
 MAP_GENERATORS = ("warehouse", "random", "empty", "maze", "rooms")
 #: Smallest room side of the `rooms` generator (a 1-cell room is a corridor junction).
 MIN_ROOM_SIZE = 2
+#: Most doors per wall (the env field's bound; a wall is never longer than a map side).
+MAX_DOORS_PER_WALL = 1024
 MAX_OBSTACLE_DENSITY = 0.6
 
 # The 8 neighbours in ring order (each 4-adjacent to the next): N, NE, E, SE, S, SW, W, NW.
@@ -333,15 +335,9 @@ def empty_map(height: int, width: int) -> GridMap:
     return GridMap(np.zeros((height, width), dtype=bool), name=f"empty-{height}x{width}")
 
 
-def _check_integer(name: str, value: int, low: int, high: int | None = None) -> None:
-    allowed = f"{low} to {high}" if high is not None else f">= {low}"
-    if (
-        not isinstance(value, Integral)
-        or isinstance(value, bool)
-        or value < low
-        or (high is not None and value > high)
-    ):
-        raise ValueError(f"{name} must be an integer, allowed: {allowed}; got {value!r}")
+def _check_integer(name: str, value: int, low: int, high: int, where: str = "") -> None:
+    if not isinstance(value, Integral) or isinstance(value, bool) or not low <= value <= high:
+        raise ValueError(f"{name} must be an integer from {low} to {high}{where}, got {value!r}")
 
 
 def maze_map(height: int, width: int, loop_fraction: float, seed: int) -> GridMap:
@@ -428,8 +424,9 @@ def rooms_map(height: int, width: int, room_size: int, doors_per_wall: int, seed
             f"map_generator rooms needs a side of at least {MIN_ROOM_SIZE + 2} cells for one "
             f"wall, got {height} x {width}"
         )
-    _check_integer(f"room_size (on a {height} x {width} map)", room_size, MIN_ROOM_SIZE, largest)
-    _check_integer("doors_per_wall", doors_per_wall, 1)
+    where = f" on a {height} x {width} map"
+    _check_integer("room_size", room_size, MIN_ROOM_SIZE, largest, where)
+    _check_integer("doors_per_wall", doors_per_wall, 1, MAX_DOORS_PER_WALL)
     rng = np.random.default_rng(seed)
     wall_rows, row_band, is_wall_row = _room_bands(height, room_size)
     wall_cols, col_band, is_wall_col = _room_bands(width, room_size)

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from rllib_abmapper import cli
 from rllib_abmapper.cli_checks import check_output_dir, check_output_file
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.map_generator import generate_map
 
 
 def unwritable_folder():
@@ -270,3 +271,40 @@ def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 1
     assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+# -- map families and corner rules through --set ------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("sets", "parts"),
+    [
+        (["map_generator=cave"], ["env_config.map_generator", "maze", "rooms"]),
+        (["map_generator=maze", "maze_loop_fraction=1.5"], ["env_config.maze_loop_fraction", "1"]),
+        (["map_generator=rooms", "room_size=1"], ["env_config.room_size", "2"]),
+        (["map_generator=rooms", "room_size=8"], ["room_size", "from 2 to 7 on a 9 x 9 map"]),
+        (["map_generator=rooms", "doors_per_wall=0"], ["env_config.doors_per_wall", "1"]),
+        (["diagonal_corners=never"], ["env_config.diagonal_corners", "'cut'", "'forbid'"]),
+    ],
+)
+def test_bad_family_and_corner_settings_give_one_line(sets, parts, capsys):
+    argv = ["render", "--scenario", "tiny", "--ascii"]
+    for item in sets:
+        argv += ["--set", item]
+    code, out, err = run(argv, capsys)
+    assert code == 2 and out == ""
+    assert_one_line(err, *parts)
+
+
+@pytest.mark.parametrize("family", ["maze", "rooms"])
+def test_render_ascii_shows_the_family_map(family, capsys):
+    argv = ["render", "--scenario", "tiny", "--ascii", "--set", f"map_generator={family}"]
+    argv += ["--set", "map_height=11", "--set", "map_width=21", "--set", "room_size=4"]
+    code, out, _ = run(argv, capsys)
+    assert code == 0
+    walls = generate_map(family, 11, 21, 0.1, 0, room_size=4).to_ascii().splitlines()
+    shown = out.strip().splitlines()[-11:]
+    # Units are drawn over free cells only: every wall shows as a wall, every '#' is one.
+    assert [[ch == "#" for ch in row] for row in shown] == [
+        [ch == "#" for ch in row] for row in walls
+    ]

@@ -132,7 +132,7 @@ def test_rooms_larger_than_the_map_name_room_size_and_its_range():
         "room_size",
         {"map_generator": "rooms", "map_height": 32, "map_width": 20, "room_size": 31},
     )
-    assert "2 to 30" in message and "\n" not in message
+    assert "from 2 to 30 on a 32 x 20 map, got 31" in message and "\n" not in message
 
 
 def test_observation_not_in_the_allowed_values():

@@ -177,9 +177,9 @@ def test_rooms_wall_shorter_than_its_doors_opens_fully():
 
 
 def test_rooms_and_maze_errors_name_the_parameter():
-    with pytest.raises(ValueError, match=r"room_size .*allowed: 2 to 30"):
+    with pytest.raises(ValueError, match=r"room_size must be an integer from 2 to 30 on a 32 x 32"):
         rooms_map(32, 32, 31, 1, 0)
-    with pytest.raises(ValueError, match=r"doors_per_wall .*allowed: >= 1"):
+    with pytest.raises(ValueError, match=r"doors_per_wall must be an integer from 1 to"):
         rooms_map(32, 32, 7, 0, 0)
     with pytest.raises(ValueError, match=r"map_generator rooms needs a side of at least 4"):
         rooms_map(3, 3, 2, 1, 0)
