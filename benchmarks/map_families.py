@@ -24,7 +24,7 @@ import math
 import os
 import statistics
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -46,6 +46,7 @@ FAMILIES: dict[str, dict[str, Any]] = {
     },
 }
 TEAM = {"scenario": "crowded_1", "num_agents": 35, "num_dynamic_obstacles": 30}
+CORNER_KEYS = ("agent_cuts", "agent_squeezes", "obstacle_cuts", "obstacle_squeezes")
 
 
 def load() -> str:
@@ -63,7 +64,7 @@ class CornerCounter:
     """`on_step` callback of `run_episode`: counts corner moves of agents and obstacles."""
 
     def __init__(self) -> None:
-        self.counts = np.zeros(4, dtype=np.int64)  # agent cuts, agent squeezes, obstacle ...
+        self.counts = np.zeros(len(CORNER_KEYS), dtype=np.int64)
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, world: GridWorld) -> None:
@@ -79,56 +80,69 @@ class CornerCounter:
         self._last = cells
 
 
-def episodes(
-    config: dict[str, Any], map_seeds: list[int], count: int, seed: int, corners: bool
-) -> Iterator[dict[str, Any]]:
-    """One record per episode of LRA* on each map: success, seconds, corner counts."""
-    for map_seed in map_seeds:
+def play(
+    config: dict[str, Any],
+    args: argparse.Namespace,
+    extra: dict[str, Any],
+    out: Any,
+    describe: Callable[[list[dict[str, Any]]], str],
+    count_corners: bool,
+) -> list[dict[str, Any]]:
+    """LRA* on each map of `args.map_seeds`: one record per episode (success, seconds, corner
+    counts if asked: counting is not timed apart), written to `out` as it ends;
+    `describe(records of one map)` is printed per map."""
+    rows = []
+    for map_seed in args.map_seeds:
         world = GridWorld({**config, "map_seed": map_seed})
-        policy = LRAStarPolicy(seed=seed)
-        for k in range(count):
-            counter = CornerCounter() if corners else None
+        policy = LRAStarPolicy(seed=args.seed)
+        done = []
+        for k in range(args.episodes):
+            counter = CornerCounter()
             start = time.perf_counter()
-            metrics, _ = run_episode(world, policy, seed + k, counter)
+            metrics, _ = run_episode(
+                world, policy, args.seed + k, counter if count_corners else None
+            )
             record = {
+                **extra,
                 "map": world.grid_map.name,
                 "map_seed": map_seed,
-                "seed": seed + k,
+                "seed": args.seed + k,
                 "success_rate": metrics["success_rate"],
                 "seconds": time.perf_counter() - start,
                 "steps": metrics["episode_length"],
+                **dict(zip(CORNER_KEYS, counter.counts.tolist(), strict=True)),
             }
-            if counter is not None:
-                keys = ("agent_cuts", "agent_squeezes", "obstacle_cuts", "obstacle_squeezes")
-                record.update(zip(keys, counter.counts.tolist(), strict=True))
-            yield record
-
-
-def run_corners(args: argparse.Namespace, out: Any) -> None:
-    by_rule: dict[str, list[dict[str, Any]]] = {}
-    for rule in ("cut", "forbid"):
-        config = {"scenario": "crowded_1", "diagonal_corners": rule}
-        rows = by_rule[rule] = []
-        for record in episodes(config, args.map_seeds, args.episodes, args.seed, corners=True):
-            record["diagonal_corners"] = rule
-            rows.append(record)
+            done.append(record)
             if out is not None:
                 out.write(json.dumps(record) + "\n")
                 out.flush()
-            if len(rows) % args.episodes == 0:
-                done = rows[-args.episodes :]
-                print(
-                    f"{rule:<7} {done[0]['map']:<28} success {mean_ci([r['success_rate'] for r in done])}"
-                    f"  per episode: agent cuts {statistics.mean(r['agent_cuts'] for r in done):.2f}"
-                    f" (squeezes {statistics.mean(r['agent_squeezes'] for r in done):.3f}),"
-                    f" obstacle cuts {statistics.mean(r['obstacle_cuts'] for r in done):.2f}"
-                    f" (squeezes {statistics.mean(r['obstacle_squeezes'] for r in done):.3f})"
-                    f"  load {load()}",
-                    flush=True,
-                )
+        print(f"{done[0]['map']:<30} {describe(done)}  load {load()}", flush=True)
+        rows += done
+    return rows
+
+
+def per_episode(rows: list[dict[str, Any]], key: str) -> float:
+    return statistics.mean(r[key] for r in rows)
+
+
+def run_corners(args: argparse.Namespace, out: Any) -> None:
+    def describe(done: list[dict[str, Any]]) -> str:
+        return (
+            f"{done[0]['diagonal_corners']:<7} success {mean_ci([r['success_rate'] for r in done])}"
+            f"  per episode: agent cuts {per_episode(done, 'agent_cuts'):.2f}"
+            f" (squeezes {per_episode(done, 'agent_squeezes'):.3f}),"
+            f" obstacle cuts {per_episode(done, 'obstacle_cuts'):.2f}"
+            f" (squeezes {per_episode(done, 'obstacle_squeezes'):.3f})"
+        )
+
+    by_rule = {
+        rule: play({"scenario": "crowded_1", "diagonal_corners": rule}, args,
+                   {"diagonal_corners": rule}, out, describe, count_corners=True)
+        for rule in ("cut", "forbid")
+    }  # fmt: skip
     print(f"\nover {len(by_rule['cut'])} episodes per rule (load {load()}):")
     for rule, rows in by_rule.items():
-        total = {k: sum(r[k] for r in rows) for k in rows[0] if k.endswith(("cuts", "squeezes"))}
+        total = {k: sum(r[k] for r in rows) for k in CORNER_KEYS}
         print(
             f"{rule:<7} success {mean_ci([r['success_rate'] for r in rows])}; totals {total};"
             f" agent cuts per episode {mean_ci([r['agent_cuts'] for r in rows])},"
@@ -147,19 +161,11 @@ def run_families(args: argparse.Namespace, out: Any) -> None:
         config = {**TEAM, **FAMILIES[name]}
         if name == "maze" and args.loop_fraction is not None:
             config["maze_loop_fraction"] = args.loop_fraction
-        rows = []
-        for record in episodes(config, args.map_seeds, args.episodes, args.seed, corners=False):
-            record["family"] = name
-            rows.append(record)
-            if out is not None:
-                out.write(json.dumps(record) + "\n")
-                out.flush()
-            if len(rows) % args.episodes == 0:
-                done = rows[-args.episodes :]
-                print(
-                    f"  {done[0]['map']:<30} success {mean_ci([r['success_rate'] for r in done])}",
-                    flush=True,
-                )
+
+        def describe(done: list[dict[str, Any]]) -> str:
+            return f"success {mean_ci([r['success_rate'] for r in done])}"
+
+        rows = play(config, args, {"family": name}, out, describe, count_corners=False)
         print(
             f"{name:<7} {len(rows)} episodes: LRA* success {mean_ci([r['success_rate'] for r in rows])},"
             f" {statistics.median(r['seconds'] for r in rows):.3f} s per episode (median),"
