@@ -161,6 +161,7 @@ def run_families(args: argparse.Namespace, out: Any) -> None:
         config = {**TEAM, **FAMILIES[name]}
         if name == "maze" and args.loop_fraction is not None:
             config["maze_loop_fraction"] = args.loop_fraction
+        config["diagonal_corners"] = args.diagonal_corners
 
         def describe(done: list[dict[str, Any]]) -> str:
             return f"success {mean_ci([r['success_rate'] for r in done])}"
@@ -196,6 +197,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=50000, help="seed of episode 0")
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), choices=list(FAMILIES))
     parser.add_argument("--loop-fraction", type=float, default=None, help="maze_loop_fraction")
+    parser.add_argument("--diagonal-corners", choices=("cut", "forbid"), default="cut")
     parser.add_argument("--side", type=int, default=65)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--json", default=None, help="write one JSON line per episode here")
