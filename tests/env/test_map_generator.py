@@ -6,7 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.distance_fields import UNREACHABLE
 from rllib_abmapper.env.grid_map import GridMap
+from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.map_generator import (
     MAP_GENERATORS,
     empty_map,
@@ -248,3 +251,42 @@ def test_density_families_any_size_hit_the_density_in_one_component(
     gm = generate_map(generator, height, width, density, seed)
     assert int(gm.obstacles.sum()) == round(density * height * width)
     assert _one_component(gm)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    family=st.sampled_from(["maze", "rooms"]),
+    height=st.integers(2, 40),
+    width=st.integers(2, 40),
+    loop_fraction=st.floats(-0.1, 1.1),
+    room_size=st.integers(1, 45),
+    doors=st.integers(0, 5),
+    corners=st.sampled_from(["cut", "forbid"]),
+    num_agents=st.integers(1, 12),
+)
+def test_family_settings_give_a_solvable_world_or_one_line_naming_the_field(
+    family, height, width, loop_fraction, room_size, doors, corners, num_agents
+):
+    config = {
+        "scenario": "tiny",
+        "map_generator": family,
+        "map_height": height,
+        "map_width": width,
+        "maze_loop_fraction": loop_fraction,
+        "room_size": room_size,
+        "doors_per_wall": doors,
+        "diagonal_corners": corners,
+        "num_agents": num_agents,
+    }
+    try:
+        world = GridWorld(config)
+    except ConfigError as err:
+        message = str(err)
+        assert "\n" not in message
+        fields = ("maze_loop_fraction", "room_size", "doors_per_wall", "map_generator rooms")
+        assert any(
+            f in message for f in (*fields, "num_agents", "num_dynamic_obstacles", "goal_range")
+        ), message
+        return
+    world.reset(seed=0)
+    assert (world.initial_distance < UNREACHABLE).all()  # every goal reachable under the rule
