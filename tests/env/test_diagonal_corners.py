@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy import ndimage
 
 from rllib_abmapper.env.distance_fields import UNREACHABLE, DistanceOracle
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
@@ -88,14 +87,11 @@ def test_neighbour_table_and_distances_follow_the_rule(grid, corners):
     assert (expected[steps] == expected[reachable] - 1).all()
     if forbid:
         assert not gm.corner_cells(np.flatnonzero(reachable), steps).any()
-    # Components: under forbid the 4-connected ones, whatever the diagonals.
+    # Components: two free cells share a label exactly when one reaches the other by the rule.
     labels = gm.components(8, corners)
-    four, _ = ndimage.label(~grid)
-    if forbid:
-        same = labels[:, None] == labels[None, :]
-        np.testing.assert_array_equal(
-            same[free][:, free], (four.ravel()[:, None] == four.ravel())[free][:, free]
-        )
+    for cell in gm.free_cells.tolist():
+        reach = reference_distances(grid, divmod(cell, w), forbid).ravel() < UNREACHABLE
+        np.testing.assert_array_equal((labels == labels[cell])[free], reach[free])
 
 
 @settings(max_examples=30, deadline=None)
