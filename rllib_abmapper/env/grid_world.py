@@ -4,7 +4,8 @@ Pure numpy: no Ray, no torch. The RLlib front-ends in `rllib_abmapper.multi_agen
 
 Step rules (SPEC section 2). Dynamic obstacles move first, then all agents at once. An agent's move
 fails, and the agent stays where it is, when the target cell
-  * is off the map or a static obstacle (static collision),
+  * is off the map or a static obstacle, or, with `diagonal_corners: forbid`, the move is a
+    diagonal past a static obstacle's corner (static collision),
   * was held by a dynamic obstacle at the previous step or is entered by one now, or the move
     crosses an obstacle's diagonal move (dynamic collision),
   * was held by an agent at the previous step, is targeted by another agent, or the move crosses
@@ -48,6 +49,7 @@ from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
 from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
+from rllib_abmapper.env.obstacle_forecast import MotionModel, ObstacleForecast
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
 
@@ -119,6 +121,9 @@ def build_map(config: EnvConfig) -> tuple[GridMap, np.ndarray | None, np.ndarray
                 config.map_width,
                 config.obstacle_density,
                 config.map_seed,
+                loop_fraction=config.maze_loop_fraction,
+                room_size=config.room_size,
+                doors_per_wall=config.doors_per_wall,
             )
         except ValueError as err:
             raise ConfigError(f"env_config: {err}") from None
@@ -153,8 +158,8 @@ class GridWorld:
         self.num_agents = n = cfg.num_agents
         self.deltas = action_deltas(cfg.connectivity)
         self.num_actions = len(self.deltas)
-        self._neighbours = gm.neighbours(cfg.connectivity)
-        self._components = gm.components(cfg.connectivity)
+        self._neighbours = gm.neighbours(cfg.connectivity, cfg.diagonal_corners)
+        self._components = gm.components(cfg.connectivity, cfg.diagonal_corners)
         self._fixed: tuple[np.ndarray, np.ndarray] | None = None
         if fixed_starts is not None and fixed_goals is not None:
             if len(fixed_starts) != n:
@@ -194,7 +199,7 @@ class GridWorld:
                 f"obstacles need {n + cfg.num_dynamic_obstacles} cells but map {gm.name!r} has "
                 f"{free} free cells; allowed: {allowed}"
             )
-        self.oracle = shared_oracle(gm, cfg.connectivity)
+        self.oracle = shared_oracle(gm, cfg.connectivity, cfg.diagonal_corners)
         self.lifelong = cfg.tasks == "lifelong"
         #: Steps of a lifelong episode (None for one-shot tasks).
         self.horizon = (cfg.horizon or DEFAULT_HORIZON) if self.lifelong else None
@@ -220,8 +225,21 @@ class GridWorld:
             max(cfg.trail_length, 1),
         )
         self.observer = ObservationBuilder(
-            gm, cfg.obs_radius, cfg.observation, cfg.trail_length, cfg.observe_waiting
+            gm,
+            cfg.obs_radius,
+            cfg.observation,
+            cfg.trail_length,
+            cfg.observe_waiting,
+            forecast_channel=cfg.forecast_steps > 0,
         )
+        self.forecast = None
+        if cfg.forecast_steps:
+            model = (
+                MotionModel.shipped(cfg.connectivity)
+                if cfg.forecast_model == "fit"
+                else MotionModel.heading(cfg.connectivity)
+            )
+            self.forecast = ObstacleForecast(gm, self._neighbours, model, cfg.forecast_steps)
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)
         self.episode_over = True  # no episode until reset()
@@ -571,6 +589,9 @@ class GridWorld:
         progress = remaining / np.maximum(self.initial_distance, 1)
         time_left = np.clip((self.budget - (self.t - self.goal_start)) / self.budget, 0.0, 1.0)
         lags = cfg.trail_length
+        forecast = None
+        if self.forecast is not None:
+            forecast = self._forecast_layer(active, frozen_blocking)
         self.last_observation = self.observer.build(
             self.hist[: lags + 1],
             active,
@@ -581,5 +602,16 @@ class GridWorld:
             progress,
             time_left,
             self.waiting,
+            forecast,
         )
         return self.last_observation
+
+    def _forecast_layer(self, active: np.ndarray, frozen_blocking: np.ndarray) -> np.ndarray:
+        """`(H*W,)` float32: the forecast occupancy, nearer steps weighted higher (observations)."""
+        held = np.zeros(self.grid_map.num_cells, dtype=bool)
+        held[self.hist[0][active | frozen_blocking]] = True
+        held[self.obstacles.pos] = True
+        occupancy = self.forecast.occupancy(self.obstacles.pos, self.obstacles.trail[0], held)
+        k = occupancy.shape[0]
+        weights = (1.0 - np.arange(k, dtype=np.float32) / k)[:, None]
+        return (occupancy * weights).max(axis=0)
