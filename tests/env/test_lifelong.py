@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from rllib_abmapper.env.agent_status import ACTIVE
 from rllib_abmapper.env.config import DEFAULT_HORIZON, ConfigError
+from rllib_abmapper.env.distance_fields import UNREACHABLE
 from rllib_abmapper.env.goal_sequences import GoalSequences
 from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.grid_world import GridWorld
@@ -263,3 +264,18 @@ def test_goals_cover_the_component_uniformly():
     # 10 cells, each drawn with probability 1/9 whenever it is not the current one: about
     # 900 each (sd about 30).
     assert counts[left].min() > 780 and counts[left].max() < 1020, counts[left]
+
+
+@pytest.mark.parametrize("generator", ["maze", "rooms"])
+def test_new_goals_are_reachable_under_the_no_corner_cutting_rule(generator):
+    # With diagonal_corners: forbid some cells are joined only by straight moves; goals are
+    # drawn from the agent's component under that rule, so every route is finite.
+    config = {**LIFELONG, "scenario": "crowded_1", "map_generator": generator}
+    world = GridWorld({**config, "diagonal_corners": "forbid", "horizon": 60})
+    world.reset(seed=2)
+    policy, given = LRAStarPolicy(seed=2), 0
+    while not world.episode_over:
+        out = world.step(policy.act(world))
+        given += int(out.reached.sum())
+        assert (world.route_distance(world.cells) < UNREACHABLE).all()
+    assert given > 0
