@@ -1,8 +1,10 @@
 # Lifelong tasks (not in the paper; POGEMA's lifelong track): a robot on its goal gets the next
 # goal of its seeded sequence at once, episodes run 64 steps, and results report throughput,
 # goals reached per step (env_runners/throughput). debug_tiny.yaml's settings otherwise.
-# Expect: see docs/results.md (lifelong tasks); the learning test
-# (tests/algorithms/abmapper/test_abmapper_training.py) runs the same settings for 10 iterations.
+# Expect: env_runners/throughput 0.33 goals per step after 16 iterations (16k env steps, 99 s
+# of training on a 2-core CPU machine at load 7-12; one run, docs/results.md); random play 0.037,
+# LRA* 0.79. The learning test (tests/algorithms/abmapper/test_abmapper_training.py) runs the
+# same settings for 10 iterations.
 #   abmapper train tuned_examples/abmapper/debug_tiny_lifelong.yaml
 abmapper-debug-tiny-lifelong:
   run: ABMapper
