@@ -49,7 +49,9 @@ def test_example_list_shows_every_tuned_yaml_and_get_prints_it(capsys):
 
     code, out, _ = run_main(rllib_cli.main, ["example", "list", "--filter", "TINY"], capsys)
     assert {line.split()[0] for line in out.splitlines()} == {
-        i for i in shipped if i.endswith("/debug_tiny")
+        i
+        for i in shipped
+        if "debug_tiny" in i  # a substring filter
     }
     assert "ABMapper on abmapper_team/tiny: env_runners/success_rate >= 0.9" in out
 

@@ -1,10 +1,9 @@
-# Lifelong tasks (not in the paper; POGEMA's lifelong track): a robot on its goal gets the next
-# goal of its seeded sequence at once, episodes run 64 steps, and results report throughput,
-# goals reached per step (env_runners/throughput). debug_tiny.yaml's settings otherwise.
-# Expect: env_runners/throughput 0.33 goals per step after 16 iterations (16k env steps, 99 s
-# of training on a 2-core CPU machine at load 7-12; one run, docs/results.md); random play 0.037,
-# LRA* 0.79. The learning test (tests/algorithms/abmapper/test_abmapper_training.py) runs the
-# same settings for 10 iterations.
+# Expect: on lifelong tasks (a robot on its goal gets its next goal at once, 64-step episodes),
+# env_runners/throughput 0.33 goals per step after 16 iterations (16k env steps, 99 s of training
+# on a 2-core CPU machine at load 7-12, one run, docs/results.md). Random play 0.037, LRA* 0.79.
+# Lifelong tasks are not in the paper (POGEMA's lifelong track); debug_tiny.yaml's settings
+# otherwise. The learning test (tests/algorithms/abmapper/test_abmapper_training.py) runs the same
+# settings for 10 iterations.
 #   abmapper train tuned_examples/abmapper/debug_tiny_lifelong.yaml
 abmapper-debug-tiny-lifelong:
   run: ABMapper
