@@ -7,6 +7,7 @@
     abmapper train tuned.yaml --address auto --num-env-runners 8   # join a running Ray cluster
     abmapper compare --methods mapper,abmapper --envs crowded_1 --seeds 0 1 2 --budget 200000
     abmapper export CHECKPOINT policy.onnx
+    abmapper bound --scenario crowded_1 crowded_2 --episodes 20 --json bound.jsonl
 
 Environment settings beyond the scenario go in `--set key=value` (values parsed as YAML, so
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
@@ -208,9 +209,9 @@ class _JsonLines:
     keeps every finished episode; NaN (no arrival yet, one episode) is written as null.
     """
 
-    def __init__(self, path: str, header: dict[str, Any]):
+    def __init__(self, path: str, header: dict[str, Any], command: str = "evaluate"):
         self.file = open(path, "w")  # noqa: SIM115 (closed in close())
-        self.write({"evaluate": header})
+        self.write({command: header})
 
     def write(self, record: dict[str, Any]) -> None:
         self.file.write(json.dumps(_json_safe(record), allow_nan=False) + "\n")
@@ -503,6 +504,88 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 1 if mismatches else 0
 
 
+def cmd_bound(args: argparse.Namespace) -> int:
+    """Prints the hindsight bound, the prioritized reference and LRA* per scenario (`hindsight`).
+
+    Every world is built first, so a bad `--set` or map fails before the first episode.
+    """
+    from rllib_abmapper.hindsight.runs import HindsightRunner, format_summary, summarize
+
+    check_output_files({"--json": args.json})
+    sets = _key_values(args.set, "--set", True)
+    if args.map_seeds and "map_seed" in sets:
+        raise ConfigError("--map-seeds: map_seed is also given with --set; give one of them")
+    maps = args.map_seeds or [None]
+    runners = {
+        (scenario, m): HindsightRunner(
+            {"scenario": scenario, **sets, **({} if m is None else {"map_seed": m})}
+        )
+        for scenario in args.scenario
+        for m in maps
+    }
+    out = None
+    if args.json:
+        header = {"scenarios": args.scenario, "map_seeds": args.map_seeds, "env_config": sets}
+        header.update(seed=args.seed, episodes=args.episodes, policy="lra_star")
+        out = _JsonLines(args.json, header, command="bound")
+    try:
+        for scenario in args.scenario:
+            rows = []
+            for m in maps:
+                for k in range(args.episodes):
+                    row = runners[scenario, m].episode(args.seed + k)
+                    rows.append(row)
+                    if out is not None:
+                        where = {"scenario": scenario, "map_seed": m, "episode": k}
+                        out.write({**where, "seed": args.seed + k, **row})
+            summary = summarize(rows)
+            if out is not None:
+                out.write({"summary": summary, "scenario": scenario, "episodes": len(rows)})
+            name = scenario if args.map_seeds is None else f"{scenario}, map_seed {args.map_seeds}"
+            print(format_summary(name, summary), flush=True)
+    finally:
+        if out is not None:
+            out.close()
+    return 0
+
+
+def _add_bound_parser(sub: Any) -> None:
+    bd = sub.add_parser(
+        "bound",
+        help="the hindsight bound and a prioritized reference beside LRA* on the same episodes",
+        description="Plays each episode with LRA* (yielding) and records the dynamic obstacles; "
+        "then each agent alone against them (the hindsight bound) and all agents planned one "
+        "after the other (the prioritized reference). Both are estimates: the obstacles react "
+        "to the agents. See docs/reference.md.",
+    )
+    bd.add_argument(
+        "--scenario", nargs="+", default=["crowded_1"], choices=sorted(SCENARIOS), metavar="S"
+    )
+    bd.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override an env_config field"
+    )
+    bd.add_argument("--episodes", type=int_range(1), default=100, help="episodes per map (>= 1)")
+    bd.add_argument(
+        "--seed",
+        type=int_range(0, MAX_SEED),
+        default=0,
+        help=f"episode k uses seed SEED + k (0 to {MAX_SEED})",
+    )
+    bd.add_argument(
+        "--map-seeds",
+        nargs="+",
+        type=int_range(0, MAX_SEED),
+        metavar="M",
+        help="play the episodes on each of these maps (map_seed), pooled per scenario",
+    )
+    bd.add_argument(
+        "--json",
+        metavar="FILE",
+        help="stream JSON lines: a header, each episode as it ends, each scenario's summary",
+    )
+    bd.set_defaults(func=cmd_bound)
+
+
 CELL_PX_HELP = f"pixels per grid cell, 1 to {MAX_CELL_PX} (8)"
 
 
@@ -602,6 +685,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.set_defaults(func=cmd_train)
     _add_compare_parser(sub)
+    _add_bound_parser(sub)
 
     ex = sub.add_parser(
         "export",

@@ -73,7 +73,9 @@ def check_plan(
         report(_shared(now, here, cells), "shares a cell with an agent", t)
         moved = here & (now != before)
         held_before = np.zeros(cells + 1, dtype=bool)
-        held_before[np.where(present[t - 1], before, cells)] = True
+        # A vanishing agent leaves as it arrives: its goal is free for the next step.
+        holding = present[t - 1] & ((t - 1 < ends) | record.finished_block)
+        held_before[np.where(holding, before, cells)] = True
         held_before[cells] = False
         report(moved & held_before[now], "enters a cell an agent held at the step before", t)
         keys = np.where(moved, crossing_keys(before, now, grid_map), -1)

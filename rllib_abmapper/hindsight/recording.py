@@ -35,6 +35,9 @@ class EpisodeRecord:
         budgets: `(N,)` step budgets: agent `i` must arrive at a step `t <= budgets[i]`.
         obstacle_cells: `(T + 1, M)` flat cells of the dynamic obstacles at each time, row 0 at
             the reset, `T = budgets.max()`.
+        agent_cells: `(T + 1, N)` the policy's agents at each time (standing still after the
+            episode's end).
+        arrival: `(N,)` the step each agent of the policy arrived (-1 where it did not).
         episode_length: steps the policy's episode ran; later rows are the obstacles' walk on.
         finished_block: finished agents stay on the grid (`finished_agents: block`).
         metrics: the policy's `GridWorld.metrics()` of the episode.
@@ -46,6 +49,8 @@ class EpisodeRecord:
     distances: np.ndarray
     budgets: np.ndarray
     obstacle_cells: np.ndarray
+    agent_cells: np.ndarray
+    arrival: np.ndarray
     episode_length: int
     finished_block: bool
     metrics: dict[str, float]
@@ -63,11 +68,10 @@ def record_episode(world: GridWorld, policy: Policy, seed: int) -> EpisodeRecord
     of `evaluate`'s episode with that world seed.
     """
     frames: list[np.ndarray] = []
-    starts: list[np.ndarray] = []
+    agents: list[np.ndarray] = []
 
     def on_step(w: GridWorld) -> None:
-        if w.t == 0:
-            starts.append(w.cells.copy())
+        agents.append(w.cells.copy())
         frames.append(w.obstacle_cells.copy())
 
     metrics, _ = run_episode(world, policy, seed, on_step=on_step)
@@ -81,13 +85,16 @@ def record_episode(world: GridWorld, policy: Policy, seed: int) -> EpisodeRecord
         for _ in range(horizon - length):
             world.obstacles.step(world.rng, held)
             frames.append(world.obstacles.pos.copy())
+            agents.append(agents[-1])
     return EpisodeRecord(
         seed=seed,
-        starts=starts[0],
+        starts=agents[0],
         goals=world.goals.copy(),
         distances=world.initial_distance.copy(),
         budgets=world.budget.copy(),
         obstacle_cells=np.stack(frames[: horizon + 1]).astype(np.int64),
+        agent_cells=np.stack(agents[: horizon + 1]).astype(np.int64),
+        arrival=world.arrival.copy(),
         episode_length=length,
         finished_block=block,
         metrics=metrics,
