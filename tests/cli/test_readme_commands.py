@@ -139,6 +139,17 @@ COMMANDS: dict[str, Step] = {
         ("--yield-conflicts", "--yield-conflicts --episodes 2"),
         expect=(r"'route_planning': 'around_finished'", REPORT),
     ),
+    # Usage: the limit.
+    "abmapper bound --scenario crowded_1 crowded_2 --episodes 20 --json bound.jsonl": run(
+        ("--episodes 20", "--episodes 2"),
+        expect=(
+            r"crowded_1: 2 episodes\n  hindsight bound\s+[\d.]+% \+- ",
+            r"crowded_2: 2 episodes",
+            r"prioritized\s+[\d.]+% \+- ",
+            r"rule violations of the prioritized plans: 0;",
+        ),
+        files=("bound.jsonl",),
+    ),
     # The `rllib` command (its own results folder, so the AB-Mapper block below starts afresh).
     "rllib train file tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
         ("--storage-path results", "--storage-path results_rllib --stop-iters 1"),
