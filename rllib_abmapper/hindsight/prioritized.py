@@ -16,6 +16,12 @@ longest (its whole budget if it can, then it times out), ending on the cell clos
 an agent that cannot stay clear that long is *stranded* where its plan ends: the recorded
 obstacles would walk over it (in the world they walk around it).
 
+While some agent does not arrive, `restarts` more orders are tried, uniformly random ones drawn
+from the episode's seed (prioritized planning with random restarts), and the joint plan with
+the most arrivals is kept (the earliest tried among equals). On tuning episodes (crowded I and
+II, maps 0-2, 60 episodes each) 4 random restarts added 0.2 and 1.3 points over shortest first
+alone, 8 added 1.5 on crowded II; longest first lost 2-3 points.
+
 Each plan is a breadth-first search over time (`SpaceTimeMoves.step` per step, all cells at
 once) and a walk back through the reachable sets, so it arrives as early as possible. An agent
 never enters its goal before it can stay there: entering it finishes the agent.
@@ -23,7 +29,7 @@ never enters its goal before it can stay there: entering it finishes the agent.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -44,6 +50,8 @@ class JointPlan:
         stranded: `(N,)` bool, the plan ends before the budget without arriving.
         order: `(N,)` agent indices in the order they were first planned.
         rounds: how many rounds of planning it took (1 when nobody was put back).
+        orders_tried: how many orders were planned (1 + the restarts used).
+        first_order_reached: `(N,)` bool, the arrivals of the shortest-first order alone.
     """
 
     paths: np.ndarray
@@ -52,6 +60,8 @@ class JointPlan:
     stranded: np.ndarray
     order: np.ndarray
     rounds: int
+    orders_tried: int = 1
+    first_order_reached: np.ndarray | None = None
 
     @property
     def success_rate(self) -> float:
@@ -152,8 +162,9 @@ def prioritized_plans(
     moves: SpaceTimeMoves,
     goal_distance: np.ndarray,
     obstacles: Occupancy | None = None,
+    restarts: int = 4,
 ) -> JointPlan:
-    """Plans all agents of an episode one after the other (module docstring).
+    """Plans all agents of an episode one after the other, in up to `1 + restarts` orders.
 
     Args:
         record: the episode.
@@ -161,12 +172,37 @@ def prioritized_plans(
         goal_distance: `(N, H*W)` shortest-path distance from every cell to each agent's goal
             (picks where an agent that cannot arrive ends).
         obstacles: the record's obstacle occupancy, if already built.
+        restarts: random orders tried after shortest first while some agent does not arrive.
+
+    Returns:
+        The joint plan with the most arrivals (module docstring).
     """
     if obstacles is None:
         obstacles = Occupancy.of_trajectories(record.obstacle_cells, moves.grid_map)
+    n = record.starts.size
+    best = first = plan_in_order(
+        record, moves, goal_distance, obstacles, np.lexsort((np.arange(n), record.distances))
+    )
+    rng = np.random.default_rng(record.seed)
+    tried = 1
+    while tried <= restarts and not best.reached.all():
+        plan = plan_in_order(record, moves, goal_distance, obstacles, rng.permutation(n))
+        tried += 1
+        if plan.reached.sum() > best.reached.sum():
+            best = plan
+    return replace(best, orders_tried=tried, first_order_reached=first.reached)
+
+
+def plan_in_order(
+    record: EpisodeRecord,
+    moves: SpaceTimeMoves,
+    goal_distance: np.ndarray,
+    obstacles: Occupancy,
+    order: np.ndarray,
+) -> JointPlan:
+    """Plans all agents one after the other in `order` (`(N,)` agent indices; module docstring)."""
     planner = _Planner(record, moves, goal_distance, obstacles)
     n = record.starts.size
-    order = np.lexsort((np.arange(n), record.distances))
     left, rounds = [int(i) for i in order], 0
     while left:
         rounds += 1

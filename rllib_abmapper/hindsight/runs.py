@@ -27,8 +27,13 @@ from rllib_abmapper.hindsight.space_time import Occupancy, SpaceTimeMoves
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 #: The three success rates of every episode, in the order they are printed.
-RATES = ("bound", "prioritized", "lra_star")
-LABELS = {"bound": "hindsight bound", "prioritized": "prioritized", "lra_star": "LRA* (yield)"}
+RATES = ("bound", "prioritized", "prioritized_first_order", "lra_star")
+LABELS = {
+    "bound": "hindsight bound",
+    "prioritized": "prioritized",
+    "prioritized_first_order": "  (shortest first)",
+    "lra_star": "LRA* (yield)",
+}
 
 
 class HindsightRunner:
@@ -46,7 +51,8 @@ class HindsightRunner:
     def episode(self, seed: int) -> dict[str, Any]:
         """One episode's three success rates, the reference's checks and the time of each part.
 
-        Keys: `bound`, `prioritized`, `lra_star` (success rates), `stranded` (agents of the
+        Keys: `bound`, `prioritized`, `lra_star` (success rates), `prioritized_first_order`
+        (the reference's shortest-first order alone), `orders_tried`, `stranded` (agents of the
         reference that the recorded obstacles would walk over), `rounds`, `violations` (rule
         violations of the reference's joint plan, and reference arrivals the bound lacks; 0 when
         all is well), `violation_examples`, `episode_length`, `seconds` (`{record, bound,
@@ -75,6 +81,8 @@ class HindsightRunner:
         return {
             "bound": bound.success_rate,
             "prioritized": plan.success_rate,
+            "prioritized_first_order": float(plan.first_order_reached.mean()),
+            "orders_tried": plan.orders_tried,
             "lra_star": record.metrics["success_rate"],
             "stranded": int(plan.stranded.sum()),
             "rounds": plan.rounds,

@@ -44,6 +44,9 @@ def test_plans_never_conflict_and_stay_within_the_bound(case):
     assert bound.success_rate >= plan.success_rate >= 0.0
     assert sorted(plan.order.tolist()) == list(range(rec.starts.size))
     assert not (plan.stranded & plan.reached).any()
+    # Restarts keep the best order: never fewer arrivals than shortest first alone.
+    assert plan.reached.sum() >= plan.first_order_reached.sum()
+    assert 1 <= plan.orders_tried <= 5
 
 
 def test_an_agent_put_back_goes_once_the_start_in_its_way_is_free():
