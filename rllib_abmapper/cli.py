@@ -1,4 +1,4 @@
-"""The `abmapper` command line: train, evaluate, render, compare, export policies; list scenarios.
+"""The `abmapper` command line: train, evaluate, render, compare, export, bound; list scenarios.
 
     abmapper evaluate --policy lra_star --scenario crowded_1 --episodes 100
     abmapper render --policy lra_star --scenario crowded_3 --out episode.gif
@@ -559,7 +559,12 @@ def _add_bound_parser(sub: Any) -> None:
         "to the agents. See docs/reference.md.",
     )
     bd.add_argument(
-        "--scenario", nargs="+", default=["crowded_1"], choices=sorted(SCENARIOS), metavar="S"
+        "--scenario",
+        nargs="+",
+        default=["crowded_1"],
+        choices=sorted(SCENARIOS),
+        metavar="S",
+        help=f"one table each, of {', '.join(sorted(SCENARIOS))} (crowded_1)",
     )
     bd.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override an env_config field"
