@@ -64,10 +64,15 @@ class EnvConfig(BaseModel):
     # Map.
     map_file: str | None = None
     map_ascii: str | None = None
-    map_generator: Literal["warehouse", "random", "empty"] = "warehouse"
+    map_generator: Literal["warehouse", "random", "empty", "maze", "rooms"] = "warehouse"
     map_height: int = Field(25, ge=2, le=MAX_MAP_SIDE)
     map_width: int = Field(31, ge=2, le=MAX_MAP_SIDE)
     obstacle_density: float = Field(0.27, ge=0.0, lt=0.6)
+    # Family parameters (env/map_generator.py; maze and rooms ignore obstacle_density): the share
+    # of a maze's closed walls opened to make loops, and the rooms' side and doors per wall.
+    maze_loop_fraction: float = Field(0.1, ge=0.0, le=1.0)
+    room_size: int = Field(7, ge=2, le=MAX_MAP_SIDE)
+    doors_per_wall: int = Field(1, ge=1, le=MAX_MAP_SIDE)
     map_seed: int = 0
     # Dynamic obstacles.
     num_dynamic_obstacles: int = Field(30, ge=0)
@@ -76,6 +81,9 @@ class EnvConfig(BaseModel):
     obstacle_agitation: float = Field(0.5, ge=0.0)
     # Moves and observations.
     connectivity: Literal[4, 8] = 8
+    # "cut": a diagonal move may pass the corner of a static obstacle, the paper's rule; "forbid":
+    # it needs both cells beside it free of static obstacles (MovingAI), for agents and obstacles.
+    diagonal_corners: Literal["cut", "forbid"] = "cut"
     # "fail": all agents that contest a cell (or cross diagonally) fail, the paper's rule;
     # "yield": a random priority lets one go, the others stay (not in the paper).
     agent_conflicts: Literal["fail", "yield"] = "fail"
@@ -85,6 +93,11 @@ class EnvConfig(BaseModel):
     guidance_length: int = Field(7, ge=3, le=30)
     # Append the steps an agent has stood still to its observation vector (not in the paper).
     observe_waiting: bool = False
+    # Add a channel of where the dynamic obstacles are forecast to be over the next steps
+    # (env/obstacle_forecast.py; not in the paper): 0 = off, else the steps ahead (default
+    # observation only). `forecast_model`: `fit` (the shipped table fit on roll-outs) or `heading`.
+    forecast_steps: int = Field(0, ge=0, le=8)
+    forecast_model: Literal["fit", "heading"] = "fit"
     # Tasks and episodes.
     start_placement: Literal["near_goal", "centre"] = "near_goal"
     goal_range: int = Field(6, ge=1)
@@ -110,6 +123,11 @@ class EnvConfig(BaseModel):
     def _one_map_source(self) -> EnvConfig:
         if self.map_file is not None and self.map_ascii is not None:
             raise ValueError("give at most one of map_file and map_ascii")
+        if self.forecast_steps and self.observation != "default":
+            raise ValueError(
+                "forecast_steps needs observation: default (the reference layout has no forecast "
+                "channel); set forecast_steps: 0 or observation: default"
+            )
         return self
 
 
