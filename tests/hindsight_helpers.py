@@ -110,7 +110,8 @@ def random_walks(
 
 @st.composite
 def small_records(draw, max_agents: int = 4, vary_finish: bool = False):
-    """Random maps (3-6 x 3-6), agents with budgets 1-12, obstacles on random walks.
+    """Random maps (3-6 x 3-6, 4- or 8-connected, corners cut or not), agents with budgets 1-12,
+    obstacles on random walks.
 
     Draws `(grid_map, neighbours, record)`; with `vary_finish` finished agents may vanish.
     """
@@ -124,7 +125,7 @@ def small_records(draw, max_agents: int = 4, vary_finish: bool = False):
         static[:] = False
         free = np.arange(height * width)
     gm = GridMap(static)
-    neighbours = gm.neighbours(connectivity)
+    neighbours = gm.neighbours(connectivity, draw(st.sampled_from(["cut", "forbid"])))
     n = draw(st.integers(1, min(max_agents, free.size // 2)))
     cells = rng.choice(free, size=2 * n, replace=False)
     starts, goals = cells[:n], cells[n:]

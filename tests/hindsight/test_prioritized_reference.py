@@ -116,7 +116,7 @@ def small_worlds(draw):
     size = draw(st.integers(6, 12))
     return {
         "scenario": "tiny",
-        "map_generator": draw(st.sampled_from(["warehouse", "random", "empty"])),
+        "map_generator": draw(st.sampled_from(["warehouse", "random", "empty", "maze", "rooms"])),
         "map_height": size,
         "map_width": draw(st.integers(6, 12)),
         "obstacle_density": draw(st.sampled_from([0.0, 0.1, 0.2])),
@@ -125,6 +125,7 @@ def small_worlds(draw):
         "num_dynamic_obstacles": draw(st.integers(0, 6)),
         "goal_range": draw(st.integers(2, 5)),
         "connectivity": draw(st.sampled_from([4, 8])),
+        "diagonal_corners": draw(st.sampled_from(["cut", "forbid"])),
         "finished_agents": draw(st.sampled_from(["block", "vanish"])),
         "start_placement": draw(st.sampled_from(["near_goal", "centre"])),
     }
@@ -147,7 +148,10 @@ def test_real_episodes_bound_above_reference_above_nothing(env_config, seed):
 @pytest.mark.parametrize(
     "policy", [LRAStarPolicy(), LRAStarPolicy(yield_to_priority=False), RandomPolicy()]
 )
-@pytest.mark.parametrize("overrides", [{}, {"connectivity": 4}, {"finished_agents": "vanish"}])
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"connectivity": 4}, {"finished_agents": "vanish"}, {"diagonal_corners": "forbid"}],
+)
 def test_the_rule_check_accepts_what_the_world_plays(policy, overrides):
     # The check is no stricter than the world: the world's own episodes pass it, failed moves,
     # agent conflicts of a policy that does not yield and random play included.
