@@ -521,6 +521,11 @@ def cmd_bound(args: argparse.Namespace) -> int:
     sets = _key_values(args.set, "--set", True)
     if args.map_seeds and "map_seed" in sets:
         raise ConfigError("--map-seeds: map_seed is also given with --set; give one of them")
+    if sets.get("tasks") == "lifelong":
+        raise ConfigError(
+            "--set tasks: the bound is one of one-shot success rates; allowed: one_shot "
+            "(abmapper evaluate --set tasks=lifelong measures throughput)"
+        )
     maps = args.map_seeds or [None]
     runners = {
         (scenario, m): HindsightRunner(

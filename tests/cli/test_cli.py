@@ -75,3 +75,10 @@ def test_cli_render_lifelong_draws_every_step_up_to_the_horizon(tmp_path, capsys
     assert "26 frames, throughput" in capsys.readouterr().out  # the start and 25 steps
     with Image.open(gif) as im:
         assert im.n_frames == 26
+
+
+def test_cli_bound_refuses_lifelong_tasks_in_one_line(capsys):
+    argv = ["bound", "--scenario", "tiny", "--episodes", "1", "--set", "tasks=lifelong"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("abmapper: --set tasks:"), err
