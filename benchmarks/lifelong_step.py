@@ -6,8 +6,9 @@ Times `GridWorld.step` alone (LRA*'s choice and resets excluded) in episodes of 
 interleaved (each lifelong episode, then as many one-shot steps), so both meet the same load.
 Lifelong steps add the new goals of the agents that arrive (`goal_sequences.py`: a lookup, the
 refill loop once per 32 goals per agent) and their routes; one-shot steps instead end agents
-and episodes. Prints the median milliseconds per step of each mode, their ratio, goals reached
-per step, and the load before and after.
+and episodes, and all agents stay active. Prints the median milliseconds per step of each mode,
+their ratio, goals reached per step, the share of the lifelong step time spent giving new goals
+(`GridWorld._next_goals`, timed inside the same steps), and the load before and after.
 """
 
 from __future__ import annotations
@@ -35,6 +36,20 @@ def step_times(world: GridWorld, seed: int) -> tuple[list[float], int]:
     return times, goals
 
 
+def time_new_goals(world: GridWorld) -> list[float]:
+    """Wraps the world's new-goal call; the returned list collects its seconds per call."""
+    spent: list[float] = []
+    inner = world._next_goals
+
+    def timed(who):
+        start = time.perf_counter()
+        inner(who)
+        spent.append(time.perf_counter() - start)
+
+    world._next_goals = timed
+    return spent
+
+
 def main() -> None:
     """Prints one row per scenario."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -43,13 +58,17 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=256)
     args = parser.parse_args()
     print(f"load before: {os.getloadavg()[0]:.2f}")
-    print("| scenario | one-shot ms/step | lifelong ms/step | ratio | lifelong goals/step |")
-    print("|---|---|---|---|---|")
+    print(
+        "| scenario | one-shot ms/step | lifelong ms/step | ratio | lifelong goals/step "
+        "| new goals, share of lifelong step time |"
+    )
+    print("|---|---|---|---|---|---|")
     for name in args.scenarios:
         worlds = {
             "one_shot": GridWorld({"scenario": name}),
             "lifelong": GridWorld({"scenario": name, "tasks": "lifelong", "horizon": args.horizon}),
         }
+        new_goals = time_new_goals(worlds["lifelong"])
         times: dict[str, list[float]] = {mode: [] for mode in worlds}
         goals = 0
         for seed in range(args.episodes):
@@ -64,7 +83,11 @@ def main() -> None:
                 k += 1
         steps = len(times["lifelong"])
         one, life = (1e3 * statistics.median(times[m]) for m in ("one_shot", "lifelong"))
-        print(f"| {name} | {one:.3f} | {life:.3f} | {life / one:.2f} | {goals / steps:.2f} |")
+        share = sum(new_goals) / sum(times["lifelong"])
+        print(
+            f"| {name} | {one:.3f} | {life:.3f} | {life / one:.2f} | {goals / steps:.2f} "
+            f"| {share:.1%} |"
+        )
     print(f"load after: {os.getloadavg()[0]:.2f}")
 
 
