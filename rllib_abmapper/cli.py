@@ -40,6 +40,7 @@ from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
 from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run_episode
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
+from rllib_abmapper.policies.shielding import SHIELDS
 
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
 #: Largest `--cell-px`: a crowded map at 32 px a cell is already a 1280 x 1280 frame.
@@ -54,52 +55,65 @@ PICKLE_NOTE = (
 
 
 def _make_policy(args: argparse.Namespace) -> Any:
-    """The policy named by `--policy`, or the trained module of a `CHECKPOINT` argument.
+    """The policy named by `--policy`, or the actor of a `CHECKPOINT` or `--exported` file.
 
     Raises:
-        ConfigError: `--policy` given with a checkpoint, or a checkpoint's flags without one
-            (either would be ignored).
+        ConfigError: `--policy` given with a checkpoint or file, a learned policy's flags
+            without one, or a `--shield` the policy cannot take (any would be ignored).
     """
     _check_policy_args(args)
-    name, seed = args.policy, args.seed
+    name, seed, shield = args.policy, args.seed, args.shield
     if getattr(args, "checkpoint", None):
         from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
         return CheckpointPolicy(
-            args.checkpoint,
-            greedy=bool(args.greedy),
-            seed=seed,
-            yield_to_priority=args.yield_conflicts,
+            args.checkpoint, greedy=bool(args.greedy), seed=seed, shield=shield or "none"
+        )
+    if args.exported:
+        from rllib_abmapper.policies.exported import ExportedPolicy
+
+        return ExportedPolicy(
+            args.exported, greedy=bool(args.greedy), seed=seed, shield=shield or "none"
         )
     if name == "lra_star":
-        return LRAStarPolicy(seed=seed)
+        return LRAStarPolicy(seed=seed, shield=shield or "yield")
     if name == "lra_star_no_yield":
         return LRAStarPolicy(yield_to_priority=False, seed=seed)
     return RandomPolicy(seed=seed)
 
 
 def _check_policy_args(args: argparse.Namespace) -> None:
-    """Refuses flags the chosen policy would ignore; fills `--policy`'s default."""
-    if args.checkpoint and args.policy is not None:
-        raise ConfigError(
-            f"--policy {args.policy}: CHECKPOINT {args.checkpoint} acts; --policy picks a "
-            "classical policy when no CHECKPOINT is given (drop one of them)"
-        )
-    if not args.checkpoint:
-        given = [
-            flag
-            for flag, on in (
-                ("--greedy" if args.greedy else "--sample", args.greedy is not None),
-                ("--yield-conflicts", args.yield_conflicts),
-            )
-            if on
-        ]
-        if given:
+    """Refuses flags the chosen policy would ignore; fills `--policy`'s default and `--shield`."""
+    if args.yield_conflicts:
+        if args.shield not in (None, "yield"):
             raise ConfigError(
-                f"{' and '.join(given)}: for a CHECKPOINT only; without one, --policy picks "
-                f"a classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
+                f"--yield-conflicts is --shield yield; it cannot go with --shield {args.shield}"
             )
-    args.policy = args.policy or "lra_star"
+        args.shield = "yield"
+    learned = args.checkpoint or args.exported
+    if args.checkpoint and args.exported:
+        raise ConfigError(
+            f"--exported {args.exported}: CHECKPOINT {args.checkpoint} acts already (drop one)"
+        )
+    if learned and args.policy is not None:
+        what = f"CHECKPOINT {args.checkpoint}" if args.checkpoint else f"--exported {learned}"
+        raise ConfigError(
+            f"--policy {args.policy}: {what} acts; --policy picks a classical policy when no "
+            "CHECKPOINT or --exported is given (drop one of them)"
+        )
+    if not learned and args.greedy is not None:
+        flag = "--greedy" if args.greedy else "--sample"
+        raise ConfigError(
+            f"{flag}: for a CHECKPOINT or --exported only; without one, --policy picks a "
+            f"classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
+        )
+    args.policy = None if learned else args.policy or "lra_star"
+    if args.shield not in (None, "none") and args.policy in ("lra_star_no_yield", "random"):
+        fix = "--policy lra_star" if args.policy == "lra_star_no_yield" else "a CHECKPOINT"
+        raise ConfigError(
+            f"--shield {args.shield}: --policy {args.policy} takes no shield; allowed with "
+            f"lra_star, a CHECKPOINT or --exported (e.g. {fix} --shield {args.shield})"
+        )
 
 
 def _key_values(items: list[str] | None, flag: str, nested: bool = False) -> dict[str, Any]:
@@ -182,10 +196,21 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
     )
     p.set_defaults(greedy=None)  # None: neither flag given (sampled)
     p.add_argument(
+        "--exported",
+        metavar="FILE",
+        help="act with an actor file of `abmapper export` (.onnx or .pt) instead of a CHECKPOINT",
+    )
+    p.add_argument(
+        "--shield",
+        choices=SHIELDS,
+        help="what settles the team's conflicts before the world moves: none (a learned "
+        "policy's default), yield (a random priority lets one go, the others stay; lra_star's "
+        "default) or pibt (PIBT with the policy's preferences and slack priorities)",
+    )
+    p.add_argument(
         "--yield-conflicts",
         action="store_true",
-        help="with CHECKPOINT: the team's agents whose moves conflict let a random priority "
-        "decide (the one-step yielding of --policy lra_star), instead of all failing",
+        help="an alias of --shield yield",
     )
 
 
@@ -225,12 +250,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     check_output_files({"--json": args.json, "--gif": args.gif})
     env_config = _env_config(args)
     policy = _make_policy(args)
-    label = (
-        f"checkpoint {args.checkpoint} ({'greedy' if args.greedy else 'sampled'} actions"
-        f"{', yielding' if args.yield_conflicts else ''})"
-        if args.checkpoint
-        else f"policy {args.policy}"
-    )
+    label = f"policy {args.policy}" + (f" (shield {args.shield})" if args.shield else "")
+    if args.checkpoint or args.exported:
+        shield = {None: "", "none": "", "yield": ", yielding"}.get(args.shield, ", pibt shield")
+        label = (
+            f"{'checkpoint ' + args.checkpoint if args.checkpoint else 'exported ' + args.exported}"
+            f" ({'greedy' if args.greedy else 'sampled'} actions{shield})"
+        )
     out = on_episode = None
     if args.json:
         header = {"policy": label, "scenario": args.scenario, "env_config": env_config}

@@ -77,8 +77,9 @@ class EnvConfig(BaseModel):
     # Moves and observations.
     connectivity: Literal[4, 8] = 8
     # "fail": all agents that contest a cell (or cross diagonally) fail, the paper's rule;
-    # "yield": a random priority lets one go, the others stay (not in the paper).
-    agent_conflicts: Literal["fail", "yield"] = "fail"
+    # "yield": a random priority lets one go, the others stay (not in the paper);
+    # "pibt": a PIBT shield executes the proposed moves (env/pibt_shield.py; not in the paper).
+    agent_conflicts: Literal["fail", "yield", "pibt"] = "fail"
     obs_radius: int = Field(7, ge=3, le=15)  # the sub-goal, 3 cells ahead, must be in view
     observation: Literal["default", "reference"] = "default"
     trail_length: int = Field(3, ge=0, le=8)

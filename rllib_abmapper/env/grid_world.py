@@ -22,6 +22,15 @@ each step: the winner moves on, the others stay (and are rewarded as staying, wi
 This is the one-step reservation a prioritised execution layer gives real robots; moves into
 cells units hold stay failures.
 
+With `agent_conflicts="pibt"` (not in the paper) the policy proposes and a PIBT shield
+(`env/pibt_shield.py`) executes: each agent takes its proposed action if it is free, else its
+other moves ordered by route distance (staying before a move that gains nothing), in the order
+of slack priorities (budget left minus route distance, ties drawn each step), and an agent that
+wants a lower-priority agent's cell makes it move away. The shield sees what is known before the
+move (every agent's cell, the obstacles' cells), so agents never collide with each other nor
+enter a cell a unit holds; a move into a cell an obstacle enters in this step still fails.
+Rewards are those of the executed action.
+
 Longer than 500 lines on purpose: `step` reads as the rule list above, with the read-only views
 the policies use beside it.
 """
@@ -43,6 +52,7 @@ from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
 from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
+from rllib_abmapper.env.pibt_shield import pibt_actions, slack_priority
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
 
@@ -303,6 +313,9 @@ class GridWorld:
             priority = self.rng.random(self.num_agents)
             act = yield_moves(pos, act, self._neighbours, priority, gm)
             target = self._neighbours[pos, act]  # a yielding agent's stay is its own cell
+        elif cfg.agent_conflicts == "pibt":
+            act = self._shield(pos, act, active, blocking, obstacle_before)
+            target = self._neighbours[pos, act]
         moving = act != 0
         static_hit = moving & (target < 0)
         target = np.where(static_hit, pos, target)
@@ -474,6 +487,30 @@ class GridWorld:
             self.num_actions,
             "actions",
             f" ({self.config.connectivity}-connected moves + stay)",
+        )
+
+    def _shield(
+        self,
+        pos: np.ndarray,
+        proposed: np.ndarray,
+        active: np.ndarray,
+        blocking: np.ndarray,
+        obstacle_before: np.ndarray,
+    ) -> np.ndarray:
+        """`(N,)` actions of `agent_conflicts="pibt"` for the `(N,)` proposed ones."""
+        cand = self._neighbours[pos]
+        remaining = self.routes.distance(np.where(cand >= 0, cand, pos[:, None]))
+        preference = -remaining.astype(np.float64)
+        preference[:, 0] += 0.5  # staying ranks between closer moves and ones that gain nothing
+        preference[self._idx, proposed] = np.inf
+        blocked = np.zeros(self.grid_map.num_cells, dtype=bool)
+        blocked[obstacle_before] = True
+        blocked[pos[blocking & ~active]] = True
+        priority = slack_priority(
+            self.budget - self.t, self.routes.distance(pos), self.rng.random(self.num_agents)
+        )
+        return pibt_actions(
+            pos, preference, priority, self._neighbours, self.grid_map, blocked, active
         )
 
     def _update_path(self) -> None:

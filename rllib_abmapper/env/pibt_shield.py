@@ -23,6 +23,7 @@ their choices never conflict (a few rounds per step instead of a loop over agent
 from __future__ import annotations
 
 from functools import lru_cache
+from itertools import pairwise
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def obstacle_pushes(
     path = np.concatenate([np.asarray(obstacle_cells)[None], obstacle_trail])  # (T + 1, M)
     heading = np.zeros((2, len(obstacle_cells)), dtype=np.int64)
     found = np.zeros(len(obstacle_cells), dtype=bool)
-    for later, earlier in zip(path[:-1], path[1:], strict=True):  # T steps, not agents
+    for later, earlier in pairwise(path):  # T steps, not agents
         moved = ~found & (later != earlier)
         heading[0] = np.where(moved, rows[later] - rows[earlier], heading[0])
         heading[1] = np.where(moved, cols[later] - cols[earlier], heading[1])

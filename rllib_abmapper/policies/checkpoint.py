@@ -18,11 +18,12 @@ import torch
 from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.move_conflicts import yield_moves
 from rllib_abmapper.policies import episode_generators
+from rllib_abmapper.policies.logit_actions import DECISION_MARGIN, choose_actions, decide
+from rllib_abmapper.policies.shielding import check_shield
 from rllib_abmapper.team_form import GRID, VECTOR, team_observation
 
-__all__ = ["MODULE_ID", "CheckpointPolicy", "find_module_dir"]
+__all__ = ["DECISION_MARGIN", "MODULE_ID", "CheckpointPolicy", "choose_actions", "find_module_dir"]
 
 
 class CheckpointPolicy:
@@ -36,6 +37,9 @@ class CheckpointPolicy:
             (same cell, crossing diagonals) let a random priority decide, the others stay: the
             one-step yielding `LRAStarPolicy` applies to itself, so both can be compared under
             the paper's rules on equal terms. Off by default (the paper's actor alone).
+        shield: `"none"`, `"yield"` or `"pibt"` (`policies.shielding`); when given it replaces
+            `yield_to_priority`. PIBT takes each agent's chosen action first, then the others
+            by probability.
     """
 
     def __init__(
@@ -44,12 +48,13 @@ class CheckpointPolicy:
         greedy: bool = False,
         seed: int = 0,
         yield_to_priority: bool = False,
+        shield: str | None = None,
     ):
         torch.set_num_threads(1)
         self.module, self.module_dir = load_module(path)
         self.greedy = greedy
         self.generator = torch.Generator().manual_seed(seed)
-        self.yield_to_priority = yield_to_priority
+        self.shield = check_shield(shield or ("yield" if yield_to_priority else "none"))
         self.rng = np.random.default_rng(seed)
         space = self.module.observation_space[GRID]
         self.expected = tuple(space.shape)
@@ -76,11 +81,11 @@ class CheckpointPolicy:
         uniforms = None
         if not self.greedy:
             uniforms = torch.rand(n, generator=self.generator, dtype=torch.float64).numpy()[None]
-        priorities = self.rng.random((1, n)) if self.yield_to_priority else None
+        priorities = self.rng.random((1, n)) if self.shield != "none" else None
         return self._choose([world], uniforms, priorities)[0]
 
     def episode_state(self, seed: int) -> list[np.random.Generator]:
-        """The episode's generators of sampled actions and of yielding priorities."""
+        """The episode's generators of sampled actions and of the shield's priorities."""
         return episode_generators(seed, 2)
 
     def act_batch(
@@ -93,7 +98,7 @@ class CheckpointPolicy:
         """
         n = worlds[0].num_agents
         uniforms = None if self.greedy else np.stack([s[0].random(n) for s in states])
-        priorities = np.stack([s[1].random(n) for s in states]) if self.yield_to_priority else None
+        priorities = np.stack([s[1].random(n) for s in states]) if self.shield != "none" else None
         return self._choose(worlds, uniforms, priorities)
 
     def _logits(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
@@ -118,25 +123,7 @@ class CheckpointPolicy:
     ) -> np.ndarray:
         """`(B, N)` actions: greedy (`uniforms` None) or sampled by `(B, N)` uniforms."""
         self.check(worlds[0])  # the worlds of one call share one config
-        logits, alive = self._logits(worlds)
-        actions, unsure = choose_actions(logits, uniforms, alive)
-        if len(worlds) > 1:
-            # A decision this close to flipping is made again from the world's own forward,
-            # the one-world computation, so batching never changes an action.
-            for b in np.flatnonzero(unsure):
-                one, _ = self._logits([worlds[b]])
-                u = None if uniforms is None else uniforms[b : b + 1]
-                actions[b] = choose_actions(one, u, alive[b : b + 1])[0][0]
-        if priorities is not None:
-            for b, world in enumerate(worlds):
-                actions[b] = self._yield(world, actions[b], priorities[b])
-        return actions
-
-    def _yield(self, world: GridWorld, actions: np.ndarray, priorities: np.ndarray) -> np.ndarray:
-        """`actions` with the losers of conflicts between the team's own moves set to stay."""
-        return yield_moves(
-            world.cells, actions, world.neighbours, priorities, world.grid_map, world.active
-        )
+        return decide(worlds, self._logits, uniforms, priorities, self.shield)
 
     def __getstate__(self) -> dict[str, Any]:
         # A copy (a worker process of `evaluate`) loads the module again from its folder.
@@ -160,42 +147,3 @@ def _stack(arrays: list[np.ndarray], keep_layout: bool) -> np.ndarray:
         return np.stack(arrays)
     out = np.empty((len(arrays), *arrays[0].shape), dtype=arrays[0].dtype)
     return np.stack(arrays, out=out)
-
-
-#: Relative margin under which a decision made from a batched forward is made again from the
-#: world's own forward. Batched and one-world forwards of the same observation differ by float
-#: rounding (measured: at most 6e-8 on logits of magnitude about 1, crowded I and III, B = 1 vs
-#: 16); a decision can only differ where its margin is below twice that.
-DECISION_MARGIN = 4e-6
-
-
-def choose_actions(
-    logits: np.ndarray, uniforms: np.ndarray | None, alive: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy or inverse-CDF sampled actions, and the worlds where a decision was close.
-
-    Args:
-        logits: `(B, N, A)` float32 logits (blocked moves at -1e9 get probability 0).
-        uniforms: `(B, N)` uniforms in [0, 1) for sampling, or None for greedy actions.
-        alive: `(B, N)` bool, agents whose actions matter.
-
-    Returns:
-        `(B, N)` int64 actions, and `(B,)` bool: some live agent's decision is within
-        `DECISION_MARGIN` (scaled by the largest logit) of another action.
-    """
-    z = logits.astype(np.float64)
-    tol = DECISION_MARGIN * (1.0 + np.abs(np.where(z > -1e8, z, 0.0)).max(-1))  # (B, N)
-    if uniforms is None:
-        actions = z.argmax(-1)
-        top = np.take_along_axis(z, actions[..., None], -1)[..., 0]
-        np.put_along_axis(z, actions[..., None], -np.inf, -1)
-        close = top - z.max(-1) < tol
-    else:
-        p = np.exp(z - z.max(-1, keepdims=True))
-        c = np.cumsum(p, -1)
-        c /= c[..., -1:]
-        # The first action whose cumulative probability passes u; zero-probability (masked)
-        # actions never are, as their cumulative value equals the one before.
-        actions = (c <= uniforms[..., None]).sum(-1)
-        close = (np.abs(c[..., :-1] - uniforms[..., None]) < tol[..., None]).any(-1)
-    return actions.astype(np.int64), (close & alive).any(-1)

@@ -11,6 +11,10 @@ With `yield_to_priority` (default), agents that pick the same cell, or crossing 
 it by a random priority drawn each step: the winner moves, the others stay. This is the one-step
 reservation of prioritised LRA*, the strongest form of the baseline; without it, contenders all
 fail and pay the collision penalty, as the environment's rules say.
+
+`shield="pibt"` replaces that yielding with the PIBT shield (`policies.shielding`): each agent's
+candidates in the order of its local re-plan's score (cells other agents hold included, so that
+it can ask them to move away), slack priorities.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import yield_moves
 from rllib_abmapper.policies import episode_generators
+from rllib_abmapper.policies.shielding import check_shield, pibt_team
 
 _BACKTRACK_COST = 0.5
 
@@ -34,11 +39,14 @@ class LRAStarPolicy:
         agitation: width of the uniform noise added to distances in a local re-plan, per step
             the agent has been blocked (capped at `max_agitation`).
         max_agitation: cap of the noise width.
-        yield_to_priority: settle contested cells by a random priority (module docstring).
+        yield_to_priority: settle contested cells by a random priority (module docstring);
+            False is `shield="none"`.
         seed: seed of the policy's own random generator.
         blocked_steps: what grows the agitation: `"own"`, the steps this policy chose to stay
             (it drives the agents), or `"world"`, the steps each agent actually stood
             (`GridWorld.waiting`), for labelling the states another policy drives the agents into.
+        shield: `"none"`, `"yield"` or `"pibt"` (`policies.shielding.SHIELDS`); when given it
+            replaces `yield_to_priority`.
 
     Example:
         >>> world = GridWorld({"scenario": "tiny", "seed": 0})
@@ -57,13 +65,16 @@ class LRAStarPolicy:
         yield_to_priority: bool = True,
         seed: int | None = None,
         blocked_steps: str = "own",
+        shield: str | None = None,
     ):
         if blocked_steps not in ("own", "world"):
             raise ValueError(f"blocked_steps must be 'own' or 'world', got {blocked_steps!r}")
         self.blocked_steps = blocked_steps
         self.agitation = agitation
         self.max_agitation = max_agitation
-        self.yield_to_priority = yield_to_priority
+        self.shield = check_shield("yield" if yield_to_priority else "none", "shield")
+        if shield is not None:
+            self.shield = check_shield(shield)
         self.rng = np.random.default_rng(seed)
         self._blocked: np.ndarray | None = None
 
@@ -102,7 +113,8 @@ class LRAStarPolicy:
 
         occupied = np.zeros(gm.num_cells, dtype=bool)
         blocking = active | (world.config.finished_agents == "block")
-        occupied[pos[blocking]] = True
+        # The PIBT shield sees the active agents' cells itself: they stay candidates there.
+        occupied[pos[blocking & ~active if self.shield == "pibt" else blocking]] = True
         obstacles, obstacles_before = world.obstacle_cells, world.previous_obstacle_cells
         occupied[obstacles] = True
         # Cells the obstacles will enter if they keep their last step's direction.
@@ -123,10 +135,11 @@ class LRAStarPolicy:
         # Staying is the fallback, never preferred to an equally good free move.
         score[:, 0] += 0.25
         score[~valid] = np.inf
-        choice = np.argmin(score, axis=1)
-        choice = np.where(active, choice, 0)
-
-        if self.yield_to_priority:
+        if self.shield == "pibt":
+            choice = pibt_team(world, -score, rng.random(n))
+        else:
+            choice = np.where(active, np.argmin(score, axis=1), 0)
+        if self.shield == "yield":
             choice = yield_moves(pos, choice, world.neighbours, rng.random(n), gm)
 
         if self.blocked_steps == "own":
