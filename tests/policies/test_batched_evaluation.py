@@ -54,7 +54,10 @@ def _policies(checkpoint):
         "greedy": CheckpointPolicy(checkpoint, greedy=True),
         "sampled": CheckpointPolicy(checkpoint),
         "sampled_yielding": CheckpointPolicy(checkpoint, yield_to_priority=True),
+        "greedy_pibt": CheckpointPolicy(checkpoint, greedy=True, shield="pibt"),
+        "sampled_pibt": CheckpointPolicy(checkpoint, shield="pibt"),
         "lra_star": LRAStarPolicy(seed=0),
+        "lra_star_pibt": LRAStarPolicy(shield="pibt"),
         "lra_star_world_steps": LRAStarPolicy(yield_to_priority=False, blocked_steps="world"),
         "random": RandomPolicy(),
     }
@@ -62,7 +65,17 @@ def _policies(checkpoint):
 
 @pytest.mark.parametrize(
     "name",
-    ["greedy", "sampled", "sampled_yielding", "lra_star", "lra_star_world_steps", "random"],
+    [
+        "greedy",
+        "sampled",
+        "sampled_yielding",
+        "greedy_pibt",
+        "sampled_pibt",
+        "lra_star",
+        "lra_star_pibt",
+        "lra_star_world_steps",
+        "random",
+    ],
 )
 def test_batched_episodes_equal_the_one_world_loop(crowded_1_checkpoint, name):
     policy = _policies(crowded_1_checkpoint)[name]
@@ -241,3 +254,60 @@ def test_json_safe_output_is_strict_json_and_keeps_finite_values(record):
         return a == b
 
     assert same(record, back)
+
+
+# -- shields: --shield, --yield-conflicts, an exported actor ----------------------------------
+
+
+def _records(path):
+    return [_strict(line) for line in path.read_text().splitlines()]
+
+
+def _episodes(path):
+    return [r for r in _records(path) if "episode" in r]
+
+
+def test_cli_yield_conflicts_is_shield_yield_and_pibt_keeps_agents_apart(
+    crowded_1_checkpoint, tmp_path
+):
+    argv = ["evaluate", crowded_1_checkpoint, "--scenario", "crowded_1", "--episodes", "3"]
+    runs = {}
+    for name, flags in {
+        "alias": ["--yield-conflicts"],
+        "yield": ["--shield", "yield"],
+        "none": [],
+        "pibt": ["--shield", "pibt"],
+    }.items():
+        assert main([*argv, *flags, "--json", str(tmp_path / f"{name}.jsonl")]) == 0
+        runs[name] = _episodes(tmp_path / f"{name}.jsonl")
+    assert runs["alias"] == runs["yield"]
+    # The untrained actor walks into its team mates; the PIBT shield never lets it.
+    assert sum(e["agent_collisions"] for e in runs["none"]) > 0
+    assert sum(e["agent_collisions"] for e in runs["pibt"]) == 0
+    header = _records(tmp_path / "pibt.jsonl")[0]
+    assert "pibt shield" in header["evaluate"]["policy"]
+
+
+def test_exported_actor_acts_as_its_checkpoint_with_every_shield(crowded_1_checkpoint, tmp_path):
+    from rllib_abmapper.checkpoints import load_module
+    from rllib_abmapper.export import export_actor
+    from rllib_abmapper.policies.exported import ExportedPolicy
+
+    path = tmp_path / "actor.onnx"
+    export_actor(load_module(crowded_1_checkpoint)[0], path)
+    config = {"scenario": "crowded_1"}
+    for shield in ("none", "yield", "pibt"):
+        exported = ExportedPolicy(path, greedy=True, shield=shield)
+        module = CheckpointPolicy(crowded_1_checkpoint, greedy=True, shield=shield)
+        one = evaluate(config, exported, episodes=4, seed=7, batch_size=1)
+        assert evaluate(config, exported, episodes=4, seed=7, batch_size=3).episodes == one.episodes
+        # ONNX Runtime and torch round differently; the episodes agree all the same.
+        assert evaluate(config, module, episodes=4, seed=7).episodes == one.episodes
+        if shield == "pibt":
+            assert sum(e["agent_collisions"] for e in one.episodes) == 0
+    out = tmp_path / "exported.jsonl"
+    argv = ["evaluate", "--exported", str(path), "--scenario", "crowded_1", "--episodes", "2"]
+    assert main([*argv, "--greedy", "--shield", "pibt", "--json", str(out)]) == 0
+    assert len(_episodes(out)) == 2
+    with pytest.raises(ConfigError, match="shield: 'pibtt' is not a shield; allowed: none, yield"):
+        ExportedPolicy(path, shield="pibtt")
