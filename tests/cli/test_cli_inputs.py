@@ -204,6 +204,7 @@ def argument_lists(draw):
         "--cell-px": numbers,
         "--set": sets,
         "--policy": st.sampled_from(["lra_star", "lra_star_no_yield", "random", "LRA", ""]),
+        "--shield": st.sampled_from(["none", "yield", "pibt", "PIBT", ""]),
         "--out" if command == "render" else "--json": paths,
         "--gif": paths,
     }
@@ -244,10 +245,16 @@ def test_any_arguments_run_or_give_one_line(argv, capsys, tmp_path, monkeypatch)
     [
         (["evaluate", "some_checkpoint", "--policy", "random"], ["--policy random", "drop one"]),
         (["render", "some_checkpoint", "--policy", "lra_star"], ["--policy lra_star"]),
-        (["evaluate", "--greedy"], ["--greedy: for a CHECKPOINT only"]),
-        (["evaluate", "--sample"], ["--sample: for a CHECKPOINT only"]),
-        (["render", "--yield-conflicts"], ["--yield-conflicts: for a CHECKPOINT only"]),
-        (["evaluate", "--policy", "random", "--greedy", "--yield-conflicts"], ["and"]),
+        (["evaluate", "--greedy"], ["--greedy: for a CHECKPOINT or --exported only"]),
+        (["evaluate", "--sample"], ["--sample: for a CHECKPOINT or --exported only"]),
+        (["render", "--policy", "random", "--yield-conflicts"], ["--shield yield", "random"]),
+        (["evaluate", "--policy", "random", "--greedy"], ["--greedy: for a CHECKPOINT or"]),
+        (["evaluate", "--policy", "lra_star_no_yield", "--shield", "pibt"], ["--policy lra_star"]),
+        (["evaluate", "--shield", "pibt", "--yield-conflicts"], ["is --shield yield"]),
+        (["evaluate", "ckpt", "--exported", "a.onnx"], ["--exported a.onnx", "drop one"]),
+        (["evaluate", "--exported", "a.onnx", "--policy", "random"], ["--policy random"]),
+        (["render", "--exported", "missing.onnx"], ["missing.onnx does not exist"]),
+        (["evaluate", "--shield", "pib"], ["--shield", "'none', 'yield', 'pibt'"]),
     ],
 )
 def test_flags_the_policy_would_ignore_are_refused(argv, parts, tmp_path, capsys, monkeypatch):
