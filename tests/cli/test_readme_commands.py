@@ -133,11 +133,15 @@ COMMANDS: dict[str, Step] = {
         expect=(r"wrote episode.gif: \d+ frames",), files=("episode.gif",)
     ),
     "abmapper render --scenario crowded_2 --ascii": run(expect=(r"#",)),
-    "abmapper evaluate CHECKPOINT --scenario crowded_1 --yield-conflicts --set route_planning=around_finished": run(
+    "abmapper evaluate CHECKPOINT --scenario crowded_1 --shield pibt --set route_planning=around_finished": run(
         ("CHECKPOINT", "results/abmapper-crowded-1"),
         TINY,
-        ("--yield-conflicts", "--yield-conflicts --episodes 2"),
-        expect=(r"'route_planning': 'around_finished'", REPORT),
+        ("--shield pibt", "--shield pibt --episodes 2"),
+        expect=(
+            r"\(sampled actions, pibt shield\)",
+            r"'route_planning': 'around_finished'",
+            REPORT,
+        ),
     ),
     # The `rllib` command (its own results folder, so the AB-Mapper block below starts afresh).
     "rllib train file tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
@@ -208,6 +212,11 @@ COMMANDS: dict[str, Step] = {
     ),
     "python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 100": run(
         FEW, expect=(r"policy.onnx on tiny: 2 episodes, success rate [\d.]+",), needs="policy.onnx"
+    ),
+    "abmapper evaluate --exported policy.onnx --scenario tiny --shield pibt --episodes 100": run(
+        FEW,
+        expect=(r"exported policy.onnx \(sampled actions, pibt shield\)", REPORT),
+        needs="policy.onnx",
     ),
     "abmapper scenarios": run(expect=tuple(rf"\n?{name}\s+\d+ agents" for name in SCENARIOS)),
 }
