@@ -58,3 +58,28 @@ def test_random_policy_shapes():
     world.reset()
     actions = RandomPolicy(seed=0).act(world)
     assert actions.shape == (4,) and np.all((actions >= 0) & (actions < world.num_actions))
+
+
+@pytest.mark.parametrize("scenario", ["crowded_1", "crowded_2"])
+def test_lra_star_with_the_pibt_shield_never_lets_agents_collide(scenario):
+    # Tuning seeds (< 50000): the held-out comparison is in docs/results.md.
+    config = {"scenario": scenario, "map_seed": 1}
+    pibt = evaluate(config, LRAStarPolicy(shield="pibt"), episodes=20, seed=1000)
+    assert sum(e["agent_collisions"] for e in pibt.episodes) == 0
+    assert sum(e["static_collisions"] for e in pibt.episodes) == 0
+    # The shield reorders LRA*'s own choices; it must not cost LRA* its success.
+    yielding = evaluate(config, LRAStarPolicy(shield="yield"), episodes=20, seed=1000)
+    assert (
+        pibt.summary()["success_rate"]["mean"] >= yielding.summary()["success_rate"]["mean"] - 0.02
+    )
+
+
+def test_lra_star_names_an_unknown_shield():
+    from rllib_abmapper.env.config import ConfigError
+
+    with pytest.raises(
+        ConfigError, match=r"^shield: 'PIBT' is not a shield; allowed: none, yield, pibt$"
+    ):
+        LRAStarPolicy(shield="PIBT")
+    assert LRAStarPolicy(yield_to_priority=False).shield == "none"
+    assert LRAStarPolicy().shield == "yield"
