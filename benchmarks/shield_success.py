@@ -5,7 +5,8 @@
         [--map-seeds 100 101 102 103 104 | --map-files A.txt B.txt] [--episodes 100] \\
         [--json OUT.jsonl]
 
-A policy is `lra_star:SHIELD`, or `greedy:SHIELD` / `sampled:SHIELD` for `--checkpoint`
+A policy is `lra_star:SHIELD`, `lookahead:SHIELD` (`LookaheadPolicy`: LRA* planning against the
+obstacle forecast), or `greedy:SHIELD` / `sampled:SHIELD` for `--checkpoint`
 (`SHIELD` one of none, yield, pibt). Every policy plays episodes `--seed` + k (50000+, the
 held-out convention) on every map; the table gives each policy's success rate, mean +- 95%
 interval over all episodes, and its paired difference to the first policy over the same
@@ -34,11 +35,15 @@ def make_policy(spec: str, checkpoint: str | None) -> Any:
     kind, _, shield = spec.partition(":")
     if kind == "lra_star":
         return LRAStarPolicy(shield=shield or "yield")
+    if kind == "lookahead":
+        from rllib_abmapper.policies.lookahead import LookaheadPolicy
+
+        return LookaheadPolicy(shield=shield or "yield")
     from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
     if checkpoint is None or kind not in ("greedy", "sampled"):
         raise SystemExit(
-            f"{spec}: expected lra_star:SHIELD, or greedy/sampled:SHIELD with --checkpoint"
+            f"{spec}: expected lra_star:SHIELD, lookahead:SHIELD, or greedy/sampled:SHIELD with --checkpoint"
         )
     return CheckpointPolicy(checkpoint, greedy=kind == "greedy", shield=shield or "none")
 
