@@ -137,11 +137,15 @@ COMMANDS: dict[str, Step] = {
         ("--set horizon=256", "--set horizon=256 --episodes 2"),
         expect=(r"throughput\s+[\d.]+\s+\+-.*\ngoals_per_agent.*\ncollision_rate", r"2 episodes"),
     ),
-    "abmapper evaluate CHECKPOINT --scenario crowded_1 --yield-conflicts --set route_planning=around_finished": run(
+    "abmapper evaluate CHECKPOINT --scenario crowded_1 --shield pibt --set route_planning=around_finished": run(
         ("CHECKPOINT", "results/abmapper-crowded-1"),
         TINY,
-        ("--yield-conflicts", "--yield-conflicts --episodes 2"),
-        expect=(r"'route_planning': 'around_finished'", REPORT),
+        ("--shield pibt", "--shield pibt --episodes 2"),
+        expect=(
+            r"\(sampled actions, pibt shield\)",
+            r"'route_planning': 'around_finished'",
+            REPORT,
+        ),
     ),
     # Usage: the limit.
     "abmapper bound --scenario crowded_1 crowded_2 --episodes 20 --json bound.jsonl": run(
@@ -223,6 +227,11 @@ COMMANDS: dict[str, Step] = {
     ),
     "python -m rllib_abmapper.examples.deploy_onnx policy.onnx --scenario tiny --episodes 100": run(
         FEW, expect=(r"policy.onnx on tiny: 2 episodes, success rate [\d.]+",), needs="policy.onnx"
+    ),
+    "abmapper evaluate --exported policy.onnx --scenario tiny --shield pibt --episodes 100": run(
+        FEW,
+        expect=(r"exported policy.onnx \(sampled actions, pibt shield\)", REPORT),
+        needs="policy.onnx",
     ),
     "abmapper scenarios": run(expect=tuple(rf"\n?{name}\s+\d+ agents" for name in SCENARIOS)),
 }
