@@ -136,6 +136,8 @@ class LookaheadPolicy(LRAStarPolicy):
         """`(N, A)` lookahead costs (`lookahead_costs`) in place of LRA*'s route distances."""
         held = np.zeros(world.grid_map.num_cells, dtype=bool)
         blocking = world.active | (world.config.finished_agents == "block")
+        if self.shield == "pibt":  # the shield sees team mates' cells itself (pushes)
+            blocking &= ~world.active
         held[world.cells[blocking]] = True
         held[world.obstacle_cells] = True
         costs = lookahead_costs(world, self._forecast(world), self.risk, held)
