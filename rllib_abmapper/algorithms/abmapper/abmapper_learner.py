@@ -87,7 +87,7 @@ def abmapper_losses(
 
     Returns:
         `policy_loss`, `critic_loss`, `entropy`, `imitation_loss` (with expert labels), plus
-        diagnostics.
+        diagnostics (`stay_prob`, the mean probability of action 0, staying).
     """
     a = actions.long().unsqueeze(-1)
     logp_all = F.log_softmax(logits, dim=-1)
@@ -95,7 +95,11 @@ def abmapper_losses(
     probs = logp_all.exp()
     entropy = -(probs * logp_all).sum(-1)
     q_taken = q.gather(-1, a).squeeze(-1)
-    out: dict[str, torch.Tensor] = {"entropy": masked_mean(entropy, mask)}
+    # Action 0 is staying: its mean probability shows a collapse to staying (a diagnostic).
+    out: dict[str, torch.Tensor] = {
+        "entropy": masked_mean(entropy, mask),
+        "stay_prob": masked_mean(probs[..., 0].detach(), mask),
+    }
     if PA_EXPERT_ACTIONS in batch:
         expert = batch[PA_EXPERT_ACTIONS].long().unsqueeze(-1)
         # Floored: an expert action the module masks out (a move into a held cell) cannot be

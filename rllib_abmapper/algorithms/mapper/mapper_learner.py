@@ -221,6 +221,8 @@ def a2c_losses(
         "policy_loss": per_agent_mean(-logp * advantages, mask),
         "vf_loss": per_agent_mean((values - value_targets) ** 2, mask),
         "entropy": per_agent_mean(entropy, mask),
+        # Action 0 is staying: a diagnostic of a collapse to staying, not a loss term.
+        "stay_prob": per_agent_mean(logp_all[..., 0].exp().detach(), mask),
     }
 
 
