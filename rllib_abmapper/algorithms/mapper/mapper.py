@@ -5,7 +5,7 @@ All three train on the team env (`abmapper_team`) with the single `team` policy,
 
 | `run:` | actor | critic | updates |
 |---|---|---|---|
-| `Mapper` | N independent nets | each agent's local value head | A2C, `lr` 3e-4, evolution |
+| `Mapper` | N independent nets | each agent's local value head | A2C (`loss: actor_critic`) or PPO-clip (`loss: ppo`), `lr` 3e-4, evolution |
 | `MapperAttention` | N independent nets | AB-Mapper's nearest-z attention Q | AB-Mapper's losses, actor 3e-4, critic 1e-4, tau 0.001, evolution |
 | `MapperBicNet` | AB-Mapper's BicNet | Q-head on the BicNet features | AB-Mapper's losses, one `lr` 4e-5 |
 """
@@ -39,6 +39,10 @@ from rllib_abmapper.env.config import ConfigError, make_env_config
 from rllib_abmapper.names import ENV_NAMES
 
 
+#: Mapper's `loss` values: the paper's A2C, or AB-Mapper's PPO-clip on the same advantages.
+MAPPER_LOSSES = ("actor_critic", "ppo")
+
+
 def _evolution_errors(config: Any) -> list[str]:
     errors = []
     interval = config.evolution_interval
@@ -67,7 +71,10 @@ class MapperConfig(PPOConfig):
 
     A2C here is PPO's sampling with every transition used in exactly one gradient step
     (`num_epochs: 1`, minibatches of `minibatch_size` rows; `None` makes it one step per train
-    batch) on the plain policy-gradient loss (no ratio, no clipping).
+    batch) on the plain policy-gradient loss (no ratio, no clipping): `loss: actor_critic`, the
+    paper's and the default. `loss: ppo` is AB-Mapper's learner on the same per-agent advantages
+    (PPO-clip with `clip_param`, `num_epochs` passes), so that a comparison column can hold the
+    learner fixed and vary only the networks; the evolutionary step runs with either.
 
     Example:
         >>> config = MapperConfig().environment(env_config={"scenario": "tiny"})
@@ -89,13 +96,18 @@ class MapperConfig(PPOConfig):
         self.num_epochs = 1
         self.minibatch_size = 128
         self.train_batch_size_per_learner = 1024
+        self.loss = "actor_critic"
 
     @override(PPOConfig)
-    def training(self, *, evolution_interval: int = NotProvided, **kwargs: Any) -> MapperConfig:
-        """PPO's training settings plus `evolution_interval` (episodes between evolution steps)."""
+    def training(
+        self, *, evolution_interval: int = NotProvided, loss: str = NotProvided, **kwargs: Any
+    ) -> MapperConfig:
+        """PPO's settings plus `evolution_interval` (episodes between evolution steps) and `loss`."""
         super().training(**kwargs)
         if evolution_interval is not NotProvided:
             self.evolution_interval = evolution_interval
+        if loss is not NotProvided:
+            self.loss = loss
         return self
 
     @override(PPOConfig)
@@ -110,6 +122,8 @@ class MapperConfig(PPOConfig):
     def validate(self) -> None:
         super().validate()
         errors = _evolution_errors(self)
+        if self.loss not in MAPPER_LOSSES:
+            errors.append(f"loss: {self.loss!r} is not one of {MAPPER_LOSSES}")
         if errors:
             raise ConfigError("Mapper config: " + "; ".join(errors))
         if self.env in ENV_NAMES.values():

@@ -1,7 +1,7 @@
 """Learners of Mapper and its ablations, and the evolutionary step they run after each update.
 
-* `MapperTorchLearner`: A2C on per-agent GAE advantages of each agent's local value (one Adam,
-  `lr`), then evolution.
+* `MapperTorchLearner`: A2C (`loss: actor_critic`) or PPO-clip (`loss: ppo`) on per-agent GAE
+  advantages of each agent's local value (one Adam, `lr`), then evolution.
 * `MapperAttentionTorchLearner`: AB-Mapper's learner (losses, two optimizers, soft target
   updates) on `MapperAttentionTorchRLModule`, then evolution of the actors.
 * `MapperBicNetTorchLearner`: AB-Mapper's learner with one optimizer over the whole module
@@ -203,8 +203,11 @@ def a2c_losses(
     advantages: torch.Tensor,
     value_targets: torch.Tensor,
     mask: torch.Tensor,
+    old_logits: torch.Tensor | None = None,
+    clip_param: float = 0.2,
 ) -> dict[str, torch.Tensor]:
-    """Per-agent A2C terms, each `(N,)`: means over that agent's acting rows.
+    """Per-agent A2C (or, with `old_logits`, PPO-clip) terms, each `(N,)`: means over that agent's
+    acting rows.
 
     Args:
         logits: `(B, N, A)`.
@@ -213,12 +216,23 @@ def a2c_losses(
         advantages: `(B, N)`.
         value_targets: `(B, N)`.
         mask: `(B, N)` bool, the agent acted at that row.
+        old_logits: `(B, N, A)` logits the actions were sampled with; given, the policy term is
+            PPO's clipped surrogate `-min(r A, clip(r, 1 - c, 1 + c) A)`, `r = pi / pi_old`.
+        clip_param: PPO's clip range `c`.
     """
     logp_all = torch.log_softmax(logits, dim=-1)
-    logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+    a = actions.long().unsqueeze(-1)
+    logp = logp_all.gather(-1, a).squeeze(-1)
     entropy = -(logp_all.exp() * logp_all).sum(-1)
+    if old_logits is None:
+        surrogate = logp * advantages
+    else:
+        old_logp = torch.log_softmax(old_logits, dim=-1).gather(-1, a).squeeze(-1)
+        ratio = torch.exp(logp - old_logp)
+        clipped = ratio.clamp(1 - clip_param, 1 + clip_param)
+        surrogate = torch.min(ratio * advantages, clipped * advantages)
     return {
-        "policy_loss": per_agent_mean(-logp * advantages, mask),
+        "policy_loss": per_agent_mean(-surrogate, mask),
         "vf_loss": per_agent_mean((values - value_targets) ** 2, mask),
         "entropy": per_agent_mean(entropy, mask),
         # Action 0 is staying: a diagnostic of a collapse to staying, not a loss term.
@@ -227,7 +241,7 @@ def a2c_losses(
 
 
 class MapperTorchLearner(EvolutionLearnerMixin, PPOTorchLearner):
-    """A2C per agent on the stacked independent networks, then the evolutionary step.
+    """A2C (or PPO-clip) per agent on the stacked independent networks, then evolution.
 
     The loss is the *sum* over agents of each agent's own A2C loss (a mean over its rows), so
     each agent's gradient is exactly what its own network would get alone.
@@ -251,6 +265,7 @@ class MapperTorchLearner(EvolutionLearnerMixin, PPOTorchLearner):
         n, a = module.num_agents, module.num_actions
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         mask = acting_mask(batch)
+        ppo = config.loss == "ppo"
         terms = a2c_losses(
             logits,
             fwd_out[Columns.VF_PREDS],
@@ -258,6 +273,8 @@ class MapperTorchLearner(EvolutionLearnerMixin, PPOTorchLearner):
             batch[PA_ADVANTAGES],
             batch[PA_VALUE_TARGETS],
             mask,
+            old_logits=batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a) if ppo else None,
+            clip_param=config.clip_param,
         )
         entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
         per_agent = (

@@ -1,18 +1,20 @@
-# Expect: a search, not a result: it has not been run to the end, so no best value is claimed.
-# 8 random samples of actor_lr, critic_lr, z_neighbours and the BicNet GRU width (rnn_hidden)
-# on crowded_1, 2 trials at a time (1 CPU each), up to 30 iterations (1024 env steps each);
-# ASHA (grace 5, reduction 3) stops the weaker trials at iterations 5 and 15, so about 80
-# trial-iterations instead of 240. Budget, estimated from measured iteration times: about 15 min
-# on an idle 2-core CPU machine (crowded_1.yaml: 19 s/iteration alone), about 70 min at load
-# 10-16 (measured smoke run, --num-samples 2 --stop-iters 2: 90-116 s/iteration per trial, 227 s,
-# success 0.05-0.07 after 2 iterations). The end of the run prints every trial and the best one.
+# Expect: a search, not a result: not run to the end here, so no best value is claimed.
+# The equal-tuning set-up of issue 15: one search per method and env, the same for all four
+# methods (AB-Mapper here) wherever a knob exists for the method: 16 random samples (seeded), 2
+# trials at a time, at most 30 iterations of 1024 env steps (30,720 env steps) per trial, ASHA
+# (grace 5, reduction 3) on env_runners/success_rate. Searched: the learning rate(s), entropy,
+# passes over the batch and minibatch size, the loss (the paper's actor-critic or PPO-clip on
+# per-agent advantages), reward scale and wall penalty, the move mask
+# and the method's own network knobs. Tune only on training maps (the scenario's map_seed),
+# never on the held-out map_seed 100-104. Cost, estimated (not run): about 160 trial-iterations
+# after ASHA at 10-20 s each (measured iteration times of the tuned YAMLs): 30-60 min idle.
 #   abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results
-#   abmapper train tuned_examples/abmapper/search_crowded_1.yaml --num-samples 2 --stop-iters 2
+#   abmapper train tuned_examples/abmapper/search_crowded_1.yaml --num-samples 2 --stop-iters 2   # smoke run
 abmapper-search-crowded-1:
   run: ABMapper
   env: abmapper_team
   stop: {training_iteration: 30}
-  num_samples: 8
+  num_samples: 16
   checkpoint_config: {checkpoint_frequency: 0, checkpoint_at_end: true, num_to_keep: 1}
   tune_config:
     metric: env_runners/success_rate
@@ -24,21 +26,18 @@ abmapper-search-crowded-1:
   config:
     env_config:
       scenario: crowded_1
-      rewards: {scale: 0.1, static_collision: -0.5}
+      # The paper's wall penalty is -5; -0.5 is AB-Mapper's tuned one.
+      rewards: {scale: {choice: [0.05, 0.1, 0.2]}, static_collision: {choice: [-0.5, -2.0, -5.0]}}
     num_env_runners: 0
     num_envs_per_env_runner: 4
-    actor_lr: {loguniform: [1.0e-4, 1.0e-3]}
+    actor_lr: {loguniform: [1.0e-4, 3.0e-3]}
     critic_lr: {loguniform: [3.0e-4, 3.0e-3]}
-    tau: 0.001
+    loss: {choice: [actor_critic, ppo]}
+    entropy_coeff: {loguniform: [1.0e-3, 3.0e-2]}
     gamma: 0.99
     lambda: 0.95
-    entropy_coeff: 0.01
     train_batch_size_per_learner: 1024
-    minibatch_size: 256
-    num_epochs: 4
-    model_config:
-      z_neighbours: {choice: [2, 3, 5]}
-      rnn_hidden: {choice: [16, 32, 64]}
-      communication: bigru
-      agent_order: index
-      encoder: light
+    minibatch_size: {choice: [128, 256]}
+    num_epochs: {choice: [1, 4]}
+    model_config: {communication: bigru, agent_order: index, encoder: mlp, z_neighbours: {choice: [2, 3, 5]},
+                   rnn_hidden: {choice: [16, 32, 64]}, mask_blocked_moves: {choice: [none, occupied]}}
