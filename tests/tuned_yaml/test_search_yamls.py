@@ -72,6 +72,7 @@ def test_every_method_gets_the_same_budget_scheduler_and_shared_search_space(env
     for key in set.union(*(set(s) for s in spaces.values())) - shared:
         holders = [s[key] for s in spaces.values() if key in s]
         assert len({repr(h) for h in holders}) == 1, key
-    assert "evolution_interval" in spaces["mapper"] and "evolution_interval" in spaces[
-        "mapper_attention"
-    ]
+    assert (
+        "evolution_interval" in spaces["mapper"]
+        and "evolution_interval" in spaces["mapper_attention"]
+    )

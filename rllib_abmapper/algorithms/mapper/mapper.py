@@ -38,7 +38,6 @@ from rllib_abmapper.algorithms.team.team_config import set_team_defaults
 from rllib_abmapper.env.config import ConfigError, make_env_config
 from rllib_abmapper.names import ENV_NAMES
 
-
 #: Mapper's `loss` values: the paper's A2C, or AB-Mapper's PPO-clip on the same advantages.
 MAPPER_LOSSES = ("actor_critic", "ppo")
 

@@ -206,8 +206,7 @@ def a2c_losses(
     old_logits: torch.Tensor | None = None,
     clip_param: float = 0.2,
 ) -> dict[str, torch.Tensor]:
-    """Per-agent A2C (or, with `old_logits`, PPO-clip) terms, each `(N,)`: means over that agent's
-    acting rows.
+    """Per-agent A2C (with `old_logits`: PPO-clip) terms, each `(N,)`, means over acting rows.
 
     Args:
         logits: `(B, N, A)`.
