@@ -22,7 +22,7 @@ PAPER_SUCCESS: dict[str, dict[str, float]] = {
 
 
 CSV_FIELDS = (
-    "run_id", "method", "env", "seed", "budget", "budget_unit", "iterations", "env_steps",
+    "run_id", "method", "loss", "env", "seed", "budget", "budget_unit", "iterations", "env_steps",
     "episodes", "agent_steps", "train_s", "agent_steps_per_s", "train_success_rate",
     "eval_success_rate", "eval_success_ci95", "eval_collision_rate", "eval_extra_time",
     "eval_episodes", "eval_actions", "eval_s",

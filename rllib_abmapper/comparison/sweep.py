@@ -339,6 +339,8 @@ def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
     out = {
         "run_id": spec["run_id"],
         "method": spec["method"],
+        # The learner column: `actor_critic` (each method's paper loss) or `ppo` (AB-Mapper's).
+        "loss": config.loss,
         "env": spec["env"],
         "seed": spec["seed"],
         "budget": spec["budget"],

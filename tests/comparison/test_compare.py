@@ -33,6 +33,8 @@ def test_tiny_comparison_writes_table_curves_and_csv(tiny_sweep):
     with open(tiny_sweep / "runs.csv") as f:
         rows = list(csv.DictReader(f))
     assert sorted(r["method"] for r in rows) == ["abmapper", "mapper"]
+    # The learner column: Mapper's YAML trains with its paper loss, AB-Mapper's with PPO.
+    assert {r["method"]: r["loss"] for r in rows} == {"mapper": "actor_critic", "abmapper": "ppo"}
     for row in rows:
         assert float(row["env_steps"]) >= 1000  # trained to the budget
         assert 0.0 <= float(row["eval_success_rate"]) <= 1.0

@@ -236,6 +236,37 @@ def test_bad_settings_are_rejected_with_the_field():
         MapperBicNetConfig().rl_module(model_config={"communication": "none"}).validate()
     with pytest.raises(ConfigError, match="encoder"):
         MapperConfig().rl_module(model_config={"encoder": "huge"}).validate()
+    with pytest.raises(ConfigError, match=r"loss: 'a3c' is not one of \('actor_critic', 'ppo'\)"):
+        MapperConfig().training(loss="a3c").validate()
+
+
+def test_mapper_ppo_loss_is_a2c_at_ratio_one_and_clips_per_agent():
+    from rllib_abmapper.algorithms.mapper.mapper_learner import a2c_losses
+
+    gen = torch.Generator().manual_seed(0)
+    b, n, a = 6, 3, 9
+    old = torch.randn(b, n, a, generator=gen)
+    actions = torch.randint(0, a, (b, n), generator=gen)
+    adv = torch.randn(b, n, generator=gen).abs()  # positive: a large ratio is clipped
+    values, targets = torch.zeros(b, n), torch.zeros(b, n)
+    mask = torch.ones(b, n, dtype=torch.bool)
+
+    def policy_grad(logits, **kw):
+        logits = logits.clone().requires_grad_(True)
+        a2c_losses(logits, values, actions, adv, targets, mask, **kw)[
+            "policy_loss"
+        ].sum().backward()
+        return logits.grad
+
+    # On the sampling policy PPO's gradient is the policy gradient (A2C's).
+    assert torch.allclose(policy_grad(old, old_logits=old), policy_grad(old), atol=1e-6)
+    # Agent 1's taken actions made far likelier: its ratio is past 1 + clip, no gradient; the
+    # other agents' gradients are untouched.
+    pushed = old.clone()
+    pushed[:, 1].scatter_add_(-1, actions[:, 1:2], torch.full((b, 1), 5.0))
+    grad = policy_grad(pushed, old_logits=old, clip_param=0.2)
+    assert torch.all(grad[:, 1] == 0)
+    assert torch.allclose(grad[:, [0, 2]], policy_grad(old)[:, [0, 2]], atol=1e-6)
 
 
 # ------------------------------------------------------------------ real RLlib training
