@@ -190,9 +190,14 @@ COMMANDS: dict[str, Step] = {
         ("--budget 2048 --eval-episodes 5", "--budget 256 --eval-episodes 2"),
         files=("compare_tiny/table.md", "compare_tiny/curves.png", "compare_tiny/runs.csv"),
     ),
+    "abmapper compare --methods mapper mapper_bicnet --envs tiny --seeds 0 --budget 2048 "
+    "--eval-episodes 5 --config loss=ppo --out compare_tiny_ppo": run(
+        ("--budget 2048 --eval-episodes 5", "--budget 256 --eval-episodes 2"),
+        files=("compare_tiny_ppo/runs.csv",),
+    ),
     # Searching hyperparameters, cluster.
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results": skip(
-        "8 trials, about an hour; tests/tuned_yaml/test_tune_search.py runs an ASHA search end to end"
+        "16 trials, about an hour; tests/tuned_yaml/test_tune_search.py runs an ASHA search end to end"
     ),
     "abmapper train tuned_examples/abmapper/crowded_1.yaml --address auto --num-env-runners 8": skip(
         "needs a running Ray cluster (`ray start`); tests/test_cluster.py trains on one"
