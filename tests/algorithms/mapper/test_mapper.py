@@ -326,3 +326,31 @@ def test_every_method_masks_moves_into_occupied_cells_in_acting_and_training(con
     for probs in (acting, trained):
         assert torch.all(probs[:, 0, 1] == 0) and torch.all(probs[:, 0, [0, 2]] > 0)
         assert torch.all(probs[:, 1:] > 0)
+
+
+@pytest.mark.slow
+def test_mapper_bicnet_leaves_random_play_on_tiny_at_the_tuned_learning_rate(ray_session):
+    # Issue 15: at the paper's lr 4e-5 Mapper + BicNet stays at random play on tiny for 16
+    # iterations (success 0.15, entropy 2.195 -> 2.193 of the uniform 2.197); at 3e-4 (the
+    # tuned YAMLs) success went 0.15 -> 0.80 and the entropy to 1.33, seed 1 (docs/results.md).
+    # 0.45 is 3x the random-play floor (0.11-0.18).
+    cfg = (
+        MapperBicNetConfig()
+        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=4)
+        .training(lr=3e-4, train_batch_size_per_learner=1024, minibatch_size=256, num_epochs=4)
+        .rl_module(
+            model_config={"communication": "bigru", "agent_order": "index", "encoder": "light"}
+        )
+        .debugging(seed=1)
+    )
+    algo = cfg.build_algo()
+    try:
+        first = algo.train()["env_runners"]["success_rate"]
+        for _ in range(15):
+            result = algo.train()
+    finally:
+        algo.stop()
+    assert first < 0.3
+    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
+    assert float(result["learners"]["team"]["entropy"]) < 2.0  # the policy left uniform
