@@ -17,9 +17,11 @@ mapper-bicnet-crowded-2:
       rewards: {scale: 0.1, static_collision: -0.5, progress: 1.0}
     num_env_runners: 0
     num_envs_per_env_runner: 4
-    # Paper: one learning rate, 4e-5, for the BicNet actor and its value head.
+    # One learning rate for the BicNet actor and its value head. Paper: 4e-5, which never left
+    # random play here (tiny, 16 it.: success 0.15, entropy flat at 2.19; non-crowded, 12 it.:
+    # 0.08); 3e-4, AB-Mapper's tuned actor lr: tiny 0.80, non-crowded 0.96 (docs/results.md).
     # Losses and batching as in tuned_examples/abmapper (PPO-clip), so only the networks differ.
-    lr: 4.0e-5
+    lr: 3.0e-4
     gamma: 0.99
     lambda: 0.95
     entropy_coeff: 0.01

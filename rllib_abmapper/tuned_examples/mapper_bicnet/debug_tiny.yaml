@@ -1,7 +1,7 @@
-# Expect: no learning within these 16 iterations: env_runners/success_rate 0.15 at the end
-# (held-out evaluation 13% +- 4 over 50 episodes), seed 1, measured with `abmapper compare` on a
-# 2-core CPU machine at load 11-17 (300 s of training). The paper's single lr 4e-5 moves the
-# policy slowly; AB-Mapper (actor lr 3e-4) reaches 0.94 on the same budget.
+# Expect: env_runners/success_rate 0.15 -> about 0.8 in 16 iterations (0.80 at iteration 15,
+# seed 1, `benchmarks/learning_curves.py`, 173 s at load 10 on a 2-core CPU machine; the
+# learning test asserts >= 0.45). With the paper's lr 4e-5 it stayed at random play (0.15,
+# held out 13% +- 4 over 50 episodes); AB-Mapper reaches 0.94 on the same budget.
 #   abmapper train tuned_examples/mapper_bicnet/debug_tiny.yaml
 mapper-bicnet-debug-tiny:
   run: MapperBicNet
@@ -13,9 +13,11 @@ mapper-bicnet-debug-tiny:
     num_env_runners: 0
     num_envs_per_env_runner: 4
     seed: 1
-    # Paper: one learning rate, 4e-5, for the BicNet actor and its value head.
+    # One learning rate for the BicNet actor and its value head. Paper: 4e-5, which never left
+    # random play here (tiny, 16 it.: success 0.15, entropy flat at 2.19; non-crowded, 12 it.:
+    # 0.08); 3e-4, AB-Mapper's tuned actor lr: tiny 0.80, non-crowded 0.96 (docs/results.md).
     # Losses and batching as in tuned_examples/abmapper (PPO-clip), so only the networks differ.
-    lr: 4.0e-5
+    lr: 3.0e-4
     gamma: 0.99
     lambda: 0.95
     entropy_coeff: 0.01

@@ -1,6 +1,7 @@
-# Expect: not measured to convergence yet (no full run on this 2-core CPU machine so far); the
-# paper's Mapper + BicNet reaches 82.53% success here. `abmapper compare` trains it beside the
-# other methods under one budget (README, "Comparing methods").
+# Expect: env_runners/success_rate 0.07 -> 0.95 in 12 iterations (12,305 env steps; seed 0,
+# `benchmarks/learning_curves.py ... --iterations 12 --seed 0`, 526 s at load 8-12 on a 2-core
+# CPU machine; training episodes, not held out). The paper's Mapper + BicNet reaches 82.53%
+# here; with the paper's lr 4e-5 the same run stayed at 0.06-0.08 (random play).
 # Rewards as in tuned_examples/abmapper (x 0.1, static collision -0.5; the paper's -5 collapsed
 # AB-Mapper to 'stay' here).
 #   abmapper train tuned_examples/mapper_bicnet/non_crowded.yaml
@@ -15,9 +16,11 @@ mapper-bicnet-non-crowded:
       rewards: {scale: 0.1, static_collision: -0.5}
     num_env_runners: 0
     num_envs_per_env_runner: 4
-    # Paper: one learning rate, 4e-5, for the BicNet actor and its value head.
+    # One learning rate for the BicNet actor and its value head. Paper: 4e-5, which never left
+    # random play here (tiny, 16 it.: success 0.15, entropy flat at 2.19; non-crowded, 12 it.:
+    # 0.08); 3e-4, AB-Mapper's tuned actor lr: tiny 0.80, non-crowded 0.96 (docs/results.md).
     # Losses and batching as in tuned_examples/abmapper (PPO-clip), so only the networks differ.
-    lr: 4.0e-5
+    lr: 3.0e-4
     gamma: 0.99
     lambda: 0.95
     entropy_coeff: 0.01
