@@ -71,11 +71,7 @@ def main() -> None:
             learner = result["learners"]["team"]
             terms = [learner.get(k) for k in COLUMNS]
             cells = ["-" if v is None else f"{float(v):.3f}" for v in terms]
-            replaced = next(
-                (m["evolution_replaced_agents"] for m in result["learners"].values()
-                 if isinstance(m, dict) and "evolution_replaced_agents" in m),
-                "-",
-            )  # fmt: skip
+            replaced = result["learners"].get("evolution_replaced_agents", "-")
             print(
                 f"| {it} | {result['num_env_steps_sampled_lifetime']} | "
                 f"{env.get('success_rate', float('nan')):.3f} | "
