@@ -1,6 +1,7 @@
-# Expect: 0.0% held-out success after 49,152 env steps (about 1,460 episodes, the paper's budget;
-# one seed, `abmapper compare --envs crowded_1 --seeds 0 --budget 49152`, 2-core CPU machine, load
-# 2-3, moves into occupied cells not masked): it collapses to staying after about 25k env steps.
+# Expect: not measured at this lr (3e-4) on crowded I yet. With the paper's lr 4e-5: 0.0%
+# held-out success after 49,152 env steps (about 1,460 episodes, the paper's budget; one seed,
+# `abmapper compare --envs crowded_1 --seeds 0 --budget 49152`, 2-core CPU machine, load 2-3,
+# moves into occupied cells not masked): it collapsed to staying after about 25k env steps.
 # The paper's Mapper + BicNet reaches 69.22% here; AB-Mapper 88.1% in the same run (README,
 # "Comparing methods").
 # Rewards as in tuned_examples/abmapper (x 0.1, static collision -0.5; the paper's -5 collapsed
