@@ -236,6 +236,37 @@ def test_bad_settings_are_rejected_with_the_field():
         MapperBicNetConfig().rl_module(model_config={"communication": "none"}).validate()
     with pytest.raises(ConfigError, match="encoder"):
         MapperConfig().rl_module(model_config={"encoder": "huge"}).validate()
+    with pytest.raises(ConfigError, match=r"loss: 'a3c' is not one of \('actor_critic', 'ppo'\)"):
+        MapperConfig().training(loss="a3c").validate()
+
+
+def test_mapper_ppo_loss_is_a2c_at_ratio_one_and_clips_per_agent():
+    from rllib_abmapper.algorithms.mapper.mapper_learner import a2c_losses
+
+    gen = torch.Generator().manual_seed(0)
+    b, n, a = 6, 3, 9
+    old = torch.randn(b, n, a, generator=gen)
+    actions = torch.randint(0, a, (b, n), generator=gen)
+    adv = torch.randn(b, n, generator=gen).abs()  # positive: a large ratio is clipped
+    values, targets = torch.zeros(b, n), torch.zeros(b, n)
+    mask = torch.ones(b, n, dtype=torch.bool)
+
+    def policy_grad(logits, **kw):
+        logits = logits.clone().requires_grad_(True)
+        a2c_losses(logits, values, actions, adv, targets, mask, **kw)[
+            "policy_loss"
+        ].sum().backward()
+        return logits.grad
+
+    # On the sampling policy PPO's gradient is the policy gradient (A2C's).
+    assert torch.allclose(policy_grad(old, old_logits=old), policy_grad(old), atol=1e-6)
+    # Agent 1's taken actions made far likelier: its ratio is past 1 + clip, no gradient; the
+    # other agents' gradients are untouched.
+    pushed = old.clone()
+    pushed[:, 1].scatter_add_(-1, actions[:, 1:2], torch.full((b, 1), 5.0))
+    grad = policy_grad(pushed, old_logits=old, clip_param=0.2)
+    assert torch.all(grad[:, 1] == 0)
+    assert torch.allclose(grad[:, [0, 2]], policy_grad(old)[:, [0, 2]], atol=1e-6)
 
 
 # ------------------------------------------------------------------ real RLlib training
@@ -295,3 +326,31 @@ def test_every_method_masks_moves_into_occupied_cells_in_acting_and_training(con
     for probs in (acting, trained):
         assert torch.all(probs[:, 0, 1] == 0) and torch.all(probs[:, 0, [0, 2]] > 0)
         assert torch.all(probs[:, 1:] > 0)
+
+
+@pytest.mark.slow
+def test_mapper_bicnet_leaves_random_play_on_tiny_at_the_tuned_learning_rate(ray_session):
+    # Issue 15: at the paper's lr 4e-5 Mapper + BicNet stays at random play on tiny for 16
+    # iterations (success 0.15, entropy 2.195 -> 2.193 of the uniform 2.197); at 3e-4 (the
+    # tuned YAMLs) success went 0.15 -> 0.80 and the entropy to 1.33, seed 1 (docs/results.md).
+    # 0.45 is 3x the random-play floor (0.11-0.18).
+    cfg = (
+        MapperBicNetConfig()
+        .environment(env_config={"scenario": "tiny", "rewards": {"scale": 0.1}})
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=4)
+        .training(lr=3e-4, train_batch_size_per_learner=1024, minibatch_size=256, num_epochs=4)
+        .rl_module(
+            model_config={"communication": "bigru", "agent_order": "index", "encoder": "light"}
+        )
+        .debugging(seed=1)
+    )
+    algo = cfg.build_algo()
+    try:
+        first = algo.train()["env_runners"]["success_rate"]
+        for _ in range(15):
+            result = algo.train()
+    finally:
+        algo.stop()
+    assert first < 0.3
+    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
+    assert float(result["learners"]["team"]["entropy"]) < 2.0  # the policy left uniform
