@@ -483,22 +483,29 @@ def _add_compare_parser(sub: Any) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     """Exports the actor of a checkpoint to ONNX or TorchScript and checks it against the module."""
     from rllib_abmapper.checkpoints import load_module
-    from rllib_abmapper.export import FORMATS, check_export, export_actor
+    from rllib_abmapper.export import FORMATS, check_export, check_sizes, export_actor
 
     check_output_file(args.out, "OUT", FORMATS)
     module, module_dir = load_module(args.checkpoint)
     info = export_actor(module, args.out)
+    n = "N" if info["team_size"] == "any" else info["team_size"]
+    team = (
+        f"N any team size >= 1 (trained with {info['trained_num_agents']})"
+        if n == "N"
+        else "one network per agent: this team size only"
+    )
     print(
         f"wrote {args.out} ({info['format']}) from {module_dir}: inputs grid "
-        f"(B, {', '.join(map(str, info['grid_shape']))}), vector (B, {info['num_agents']}, "
-        f"{info['vector_dim']}), positions (B, {info['num_agents']}, 2), alive "
-        f"(B, {info['num_agents']}); outputs logits (B, {info['num_agents']}, "
-        f"{info['num_actions']}), actions (B, {info['num_agents']})"
+        f"(B, {n}, {', '.join(map(str, info['window_shape']))}), vector (B, {n}, "
+        f"{info['vector_dim']}), positions (B, {n}, 2), alive (B, {n}); outputs logits "
+        f"(B, {n}, {info['num_actions']}), actions (B, {n}); {team}"
     )
     mismatches, diff = check_export(module, args.out)
+    sizes = check_sizes(module)
     print(
-        f"checked against the RLlib module on 16 team observations: {mismatches} greedy actions "
-        f"differ, largest logit difference {diff:.2e}"
+        f"checked against the RLlib module on 16 team observations at "
+        f"{', '.join(map(str, sizes))} agents: {mismatches} greedy actions differ, largest "
+        f"logit difference {diff:.2e}"
     )
     return 1 if mismatches else 0
 

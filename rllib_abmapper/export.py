@@ -5,10 +5,16 @@ evaluate` does, `checkpoints.load_module`), traces its actor only (`actor_logits
 logits) and writes it with inputs and outputs
 
 * inputs: `grid (B, N, C, V, V)`, `vector (B, N, D)`, `positions (B, N, 2)`, `alive (B, N)`, all
-  float32 (the team observation of `TeamMAPFEnv` / `TeamWrapper` with a batch axis); `B` is
-  dynamic, `N`, `C`, `V`, `D` are the module's;
+  float32 (the team observation of `TeamMAPFEnv` / `TeamWrapper` with a batch axis); `B` and
+  the team size `N >= 1` are dynamic (ONNX dynamic axes 0 and 1), `C`, `V`, `D` are the
+  module's. A module with one network per agent (Mapper, MapperAttention) keeps its training
+  `N` fixed;
 * outputs: `logits (B, N, A)` and `actions (B, N)` int64, the greedy action of each live agent
   (argmax of its logits) and 0 for agents that are not alive.
+
+The file's metadata (`ExportedActor.meta`) names the per-agent shapes (`window_shape`
+`[C, V, V]`, `vector_dim`), `num_actions`, `trained_num_agents` and `team_size`: `"any"`, or the
+one `N` the graph takes.
 
 BicNet runs as two unidirectional nets over the padded, live-first agent sequence (no
 `pack_padded_sequence`), so both exporters take the module's own layers unchanged; the exported
@@ -37,6 +43,7 @@ __all__ = [
     "ExportableActor",
     "ExportedActor",
     "check_export",
+    "check_sizes",
     "example_inputs",
     "export_actor",
 ]
@@ -73,11 +80,25 @@ class ExportableActor(nn.Module):
         return logits, actions
 
 
-def example_inputs(module: nn.Module, batch: int = 2, seed: int = 0) -> tuple[torch.Tensor, ...]:
-    """Random team observations in the module's shapes, some agents not alive (for tracing)."""
+def example_inputs(
+    module: nn.Module, batch: int = 2, seed: int = 0, num_agents: int | None = None
+) -> tuple[torch.Tensor, ...]:
+    """Random team observations in the module's shapes, some agents not alive (for tracing).
+
+    Args:
+        module: the module whose per-agent shapes the observations take.
+        batch: `B`.
+        seed: seed of the draws.
+        num_agents: `N`; the module's training team size by default.
+
+    Returns:
+        `grid (B, N, C, V, V)`, `vector (B, N, D)`, `positions (B, N, 2)`, `alive (B, N)`
+        float32, agent 0 always alive.
+    """
     generator = torch.Generator().manual_seed(seed)
     space = module.observation_space
-    n, c, v, _ = space[GRID].shape
+    trained, c, v, _ = space[GRID].shape
+    n = trained if num_agents is None else num_agents
     d = space[VECTOR].shape[-1]
     grid = torch.rand(batch, n, c, v, v, generator=generator)
     vector = torch.rand(batch, n, d, generator=generator)
@@ -98,12 +119,15 @@ def export_actor(module: nn.Module, out: str | Path) -> dict[str, Any]:
     if fmt is None:
         raise ConfigError(f"export: output {out} must end in one of {sorted(FORMATS)}")
     actor = ExportableActor(module).eval()
-    inputs = example_inputs(module)
+    any_size = bool(getattr(module, "any_team_size", False))
+    # Traced with 2 agents or more: torch.export specialises a dynamic axis seen at size 1.
+    inputs = example_inputs(module, num_agents=max(2, actor.num_agents) if any_size else None)
     space = module.observation_space
     meta = {
-        "num_agents": int(actor.num_agents),
+        "team_size": "any" if any_size else int(actor.num_agents),
+        "trained_num_agents": int(actor.num_agents),
         "num_actions": int(actor.num_actions),
-        "grid_shape": list(space[GRID].shape),
+        "window_shape": list(space[GRID].shape[1:]),
         "vector_dim": int(space[VECTOR].shape[-1]),
         "inputs": list(INPUT_NAMES),
         "outputs": list(OUTPUT_NAMES),
@@ -137,36 +161,55 @@ def _export_onnx(
 ) -> None:
     import onnx
 
-    batch = torch.export.Dim("batch", min=1)
+    axes: dict[int, Any] = {0: torch.export.Dim("batch", min=1)}
+    if meta["team_size"] == "any":
+        axes[1] = torch.export.Dim("agents", min=1)
     program = torch.onnx.export(
         actor,
         inputs,
         dynamo=True,
         input_names=list(INPUT_NAMES),
         output_names=list(OUTPUT_NAMES),
-        dynamic_shapes={name: {0: batch} for name in INPUT_NAMES},
+        dynamic_shapes={name: dict(axes) for name in INPUT_NAMES},
         external_data=False,
         verbose=False,
     )
     model = program.model_proto
+    if meta["team_size"] == "any":
+        # The exporter annotates the recurrent layers' outputs, and from them the graph's, with
+        # the traced team size, though no operation depends on it: onnxruntime would warn on
+        # every call at another size. Drop the inner annotations and free the outputs' axis 1.
+        del model.graph.value_info[:]
+        for output in model.graph.output:
+            output.type.tensor_type.shape.dim[1].dim_param = "agents"
     entry = model.metadata_props.add()
     entry.key, entry.value = "abmapper", json.dumps(meta)
     onnx.save(model, str(out))
 
 
+def check_sizes(module: nn.Module) -> tuple[int, ...]:
+    """The team sizes `check_export` tries: 1, the training size and a larger one (if free)."""
+    n = int(module.num_agents)
+    return (1, n, 2 * n + 1) if getattr(module, "any_team_size", False) else (n,)
+
+
 def check_export(module: nn.Module, path: str | Path, batch: int = 16) -> tuple[int, float]:
     """Compares an exported file with `module` on random team observations, some agents dead.
+
+    `batch` observations at each of the `check_sizes(module)` team sizes.
 
     Returns:
         `(mismatched greedy actions of live agents, largest logit difference of live agents)`.
     """
     exported = ExportedActor(path)
-    grid, vector, positions, alive = example_inputs(module, batch=batch, seed=1)
-    with torch.no_grad():
-        obs = dict(zip(INPUT_NAMES, (grid, vector, positions, alive), strict=True))
-        reference = module.actor_logits(obs)
-    logits, actions = exported({k: v.numpy() for k, v in obs.items()})
-    live = (alive > 0.5).numpy()
-    diff = float(abs(reference.numpy() - logits)[live].max())
-    mismatches = int((reference.argmax(-1).numpy() != actions)[live].sum())
+    mismatches, diff = 0, 0.0
+    for n in check_sizes(module):
+        grid, vector, positions, alive = example_inputs(module, batch, seed=1, num_agents=n)
+        with torch.no_grad():
+            obs = dict(zip(INPUT_NAMES, (grid, vector, positions, alive), strict=True))
+            reference = module.actor_logits(obs)
+        logits, actions = exported({k: v.numpy() for k, v in obs.items()})
+        live = (alive > 0.5).numpy()
+        diff = max(diff, float(abs(reference.numpy() - logits)[live].max()))
+        mismatches += int((reference.argmax(-1).numpy() != actions)[live].sum())
     return mismatches, diff

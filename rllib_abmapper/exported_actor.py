@@ -2,7 +2,8 @@
 
 An `.onnx` file runs on onnxruntime; a `.pt` file (TorchScript) on torch.jit, imported only then.
 Inputs are the team observation with a batch axis (`team_form.OBSERVATION_KEYS`); outputs are
-`(B, N, A)` logits and `(B, N)` greedy actions.
+`(B, N, A)` logits and `(B, N)` greedy actions, for any team size `N >= 1` (a file of a module
+with one network per agent, or one written before team sizes were free, takes only its `N`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ class ExportedActor:
             instead of 4 s.
 
     Attributes:
-        meta: the shapes stored with the file (`num_agents`, `grid_shape`, ...).
+        meta: the shapes stored with the file (`team_size`, `window_shape`, `vector_dim`, ...;
+            `export` module docstring).
     """
 
     def __init__(self, path: str | Path, threads: int = 1):
@@ -68,14 +70,13 @@ class ExportedActor:
             self._session = None
 
     def __call__(self, obs: dict[str, Any]) -> tuple[Any, Any]:
-        """`(B, N, ...)` float32 arrays keyed like `INPUT_NAMES` -> `(B, N, A)` logits, `(B, N)`."""
+        """`(B, N, ...)` float32 arrays keyed like `INPUT_NAMES` -> `(B, N, A)` logits, `(B, N)`.
+
+        Raises:
+            ConfigError: an input's shape does not fit the file (one line naming it).
+        """
         arrays = [np.ascontiguousarray(obs[name], dtype=np.float32) for name in INPUT_NAMES]
-        expected = tuple(self.meta.get("grid_shape", ()))
-        if expected and arrays[0].shape[1:] != expected:
-            raise ConfigError(
-                f"exported actor: grid of shape {arrays[0].shape[1:]} (agents, channels, view, "
-                f"view) after the batch axis; the actor was trained on {expected}"
-            )
+        self._check_shapes(arrays)
         if self._session is not None:
             logits, actions = self._session.run(
                 list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, arrays, strict=True))
@@ -86,3 +87,37 @@ class ExportedActor:
         with torch.no_grad():
             logits, actions = self._script(*(torch.from_numpy(a) for a in arrays))
         return logits.numpy(), actions.numpy()
+
+    def _check_shapes(self, arrays: list[np.ndarray]) -> None:
+        """Refuses inputs whose shapes the graph cannot take, before the runtime does."""
+        if "window_shape" not in self.meta:  # written before team sizes were free
+            expected = tuple(self.meta.get("grid_shape", ()))
+            if expected and arrays[0].shape[1:] != expected:
+                raise ConfigError(
+                    f"exported actor: grid of shape {arrays[0].shape[1:]} (agents, channels, "
+                    f"view, view) after the batch axis; the actor was trained on {expected} "
+                    "(a file of an older export: export it again to run any team size)"
+                )
+            return
+        grid = arrays[0]
+        window = tuple(self.meta["window_shape"])
+        if grid.ndim != 5 or grid.shape[2:] != window:
+            raise ConfigError(
+                f"exported actor: grid of shape {grid.shape}; expected (B, N, {', '.join(map(str, window))}) "
+                "(batch, agents, channels, view, view) as in training"
+            )
+        b, n = grid.shape[:2]
+        d = self.meta["vector_dim"]
+        wanted = {INPUT_NAMES[1]: (b, n, d), INPUT_NAMES[2]: (b, n, 2), INPUT_NAMES[3]: (b, n)}
+        for name, array in zip(INPUT_NAMES[1:], arrays[1:], strict=True):
+            if array.shape != wanted[name]:
+                raise ConfigError(
+                    f"exported actor: {name} of shape {array.shape}; the grid gives B = {b}, "
+                    f"N = {n}, so expected {wanted[name]}"
+                )
+        size = self.meta.get("team_size", "any")
+        if size != "any" and n != size:
+            raise ConfigError(
+                f"exported actor: {n} agents; this actor has one network per agent and takes "
+                f"exactly {size}"
+            )

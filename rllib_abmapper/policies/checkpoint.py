@@ -52,16 +52,31 @@ class CheckpointPolicy:
         self.yield_to_priority = yield_to_priority
         self.rng = np.random.default_rng(seed)
         space = self.module.observation_space[GRID]
-        self.expected = tuple(space.shape)
+        # The team size is the world's (any N >= 1) unless the module has per-agent weights.
+        self.trained_agents = int(space.shape[0])
+        self.any_team_size = bool(getattr(self.module, "any_team_size", False))
+        self.expected = tuple(space.shape[1:])  # (channels, view, view) of one agent
         self.vector_size = int(self.module.observation_space[VECTOR].shape[-1])
 
     def check(self, world: GridWorld) -> None:
-        """Raises `ConfigError` when the world's observations do not fit the module."""
+        """Raises `ConfigError` when the world's observations do not fit the module.
+
+        Channels, view and vector size must be the training's; the number of agents may differ
+        (the module acts for any team size), except for a module with one network per agent.
+        """
         grid, vector = world.last_observation
-        if tuple(grid.shape) != self.expected:
+        if tuple(grid.shape[1:]) != self.expected:
             raise ConfigError(
                 f"checkpoint: the module was trained on observations of shape {self.expected} "
-                f"(agents, channels, view, view); this scenario gives {tuple(grid.shape)}"
+                f"per agent (channels, view, view); this scenario gives {tuple(grid.shape[1:])} "
+                "(obs_radius and observation must be as in training)"
+            )
+        if not self.any_team_size and world.num_agents != self.trained_agents:
+            raise ConfigError(
+                f"checkpoint: this {type(self.module).__name__} has one network per agent, "
+                f"trained with {self.trained_agents} agents; this scenario has "
+                f"{world.num_agents} (--set num_agents={self.trained_agents}; AB-Mapper and "
+                "MapperBicNet modules run at any team size)"
             )
         if vector.shape[-1] != self.vector_size:
             raise ConfigError(

@@ -42,6 +42,7 @@ from rllib_abmapper.algorithms.team.per_agent_targets import (
     PerAgentTargets,
     acting_mask,
 )
+from rllib_abmapper.team_form import ALIVE
 
 _MIN_EXPERT_LOGP = -20.0
 
@@ -181,7 +182,10 @@ class ABMapperTorchLearner(PPOTorchLearner):
         self, *, module_id: str, config: Any, batch: dict[str, Any], fwd_out: dict[str, Any]
     ) -> torch.Tensor:
         module = self.module[module_id].unwrapped()
-        n, a = module.num_agents, module.num_actions
+        # `(B, N * A)` -> `(B, N, A)` with N from the batch, not the module's spaces: the
+        # module trains on any team size.
+        a = module.num_actions
+        n = batch[Columns.OBS][ALIVE].shape[-1]
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]

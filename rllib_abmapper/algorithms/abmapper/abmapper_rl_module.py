@@ -6,11 +6,16 @@ agents -> per-agent logits, flattened to `(B, N * A)` for RLlib. Critic (Learner
 `Q_j(o, a)` for all of j's actions from its own encoding and the z nearest agents' state-action
 encodings; `V_j = sum_a pi(a | o) Q_j(a)`. EnvRunner copies are built `inference_only` and
 carry no critic.
+
+No weight depends on `N`: the observation space fixes it only for RLlib (the team size the
+module was built and trained with, `num_agents`), and actor and critic take a batch of any
+`N >= 1` (`any_team_size`): the encoder is per agent, BicNet a sequence model over the live
+agents, and the critic attends to at most `min(z, live others)` neighbours.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -110,13 +115,17 @@ class ABMapperTorchRLModule(
 ):
     """BicNet actor + nearest-z attention critic over the agents of a team (module docstring)."""
 
+    #: Whether the module acts for a team of any size (True here: no weight is per agent), or
+    #: only for the `num_agents` it was built with (Mapper's per-agent networks).
+    any_team_size: ClassVar[bool] = True
+
     @override(TorchRLModule)
     def setup(self) -> None:
         cfg = self.abm_config = parse_model_config(self.model_config)
         spaces = self.observation_space
         n, c, v, _ = spaces[GRID].shape
         d = spaces[VECTOR].shape[-1]
-        self.num_agents = n
+        self.num_agents = n  # the team size of the spaces (training); forwards take any N
         self.num_actions = int(self.action_space.nvec[0])
         self.actor_encoder = ObservationEncoder(cfg.encoder, c, v, d, cfg.hidden)
         self.bicnet = BicNet(cfg.hidden, cfg.rnn_hidden, cfg.communication, cfg.agent_order)

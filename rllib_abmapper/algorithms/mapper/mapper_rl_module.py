@@ -14,7 +14,7 @@ Actions are flattened `(B, N * A)` logits for RLlib, as in AB-Mapper (`team_cate
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -83,6 +83,9 @@ def parse_mapper_model_config(raw: dict[str, Any] | None) -> MapperModelConfig:
 
 class MapperTorchRLModule(TeamCategoricalModule, TorchRLModule, ValueFunctionAPI):
     """Mapper: one independent actor-critic network per agent slot, run batched."""
+
+    #: One network per agent slot: it acts only for teams of `num_agents` (see AB-Mapper's).
+    any_team_size: ClassVar[bool] = False
 
     @override(TorchRLModule)
     def setup(self) -> None:
@@ -157,6 +160,9 @@ class MapperAttentionTorchRLModule(ABMapperTorchRLModule):
     The actor of agent i reads only agent i's observation (no BicNet); the critic is AB-Mapper's
     (centralized, its own encoder, target copy). Only the actors evolve.
     """
+
+    #: One actor per agent slot: it acts only for teams of `num_agents`.
+    any_team_size: ClassVar[bool] = False
 
     @override(ABMapperTorchRLModule)
     def setup(self) -> None:
