@@ -103,8 +103,9 @@ class ExportedActor:
         window = tuple(self.meta["window_shape"])
         if grid.ndim != 5 or grid.shape[2:] != window:
             raise ConfigError(
-                f"exported actor: grid of shape {grid.shape}; expected (B, N, {', '.join(map(str, window))}) "
-                "(batch, agents, channels, view, view) as in training"
+                f"exported actor: grid of shape {grid.shape}; expected (B, N, "
+                f"{', '.join(map(str, window))}) (batch, agents, channels, view, view) as in "
+                "training"
             )
         b, n = grid.shape[:2]
         d = self.meta["vector_dim"]
