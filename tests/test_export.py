@@ -1,5 +1,7 @@
 """`abmapper export`: the exported actor (ONNX, TorchScript) acts as the RLlib module does."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -34,8 +36,8 @@ def module_for(n=6, channels=5, view=15, vector=5, actions=9, **model_config):
     return module.eval()
 
 
-def assert_same_greedy(module, exported, batch, seed):
-    grid, vector, positions, alive = example_inputs(module, batch=batch, seed=seed)
+def assert_same_greedy(module, exported, batch, seed, num_agents=None):
+    grid, vector, positions, alive = example_inputs(module, batch, seed, num_agents)
     alive[0, 1:3] = 0.0  # some agents not alive in the first row
     obs = {"grid": grid, "vector": vector, "positions": positions, "alive": alive}
     with torch.no_grad():
@@ -60,36 +62,80 @@ def assert_same_greedy(module, exported, batch, seed):
         (".pt", {"mask_blocked_moves": True}),
     ],
 )
-def test_exported_actor_equals_module_with_dynamic_batch(tmp_path, suffix, model_config):
+def test_exported_actor_equals_module_with_dynamic_batch_and_team(tmp_path, suffix, model_config):
     module = module_for(**model_config)
     path = tmp_path / f"actor{suffix}"
     info = export_actor(module, path)
-    assert info["grid_shape"] == [6, 5, 15, 15] and info["num_actions"] == 9
+    assert info["window_shape"] == [5, 15, 15] and info["num_actions"] == 9
     exported = ExportedActor(path)
-    assert exported.meta["num_agents"] == 6
-    for batch in (1, 5):  # the batch axis is free, whatever batch it was traced with
-        assert_same_greedy(module, exported, batch, seed=batch)
+    assert exported.meta["team_size"] == "any" and exported.meta["trained_num_agents"] == 6
+    # Batch and team axes are free, whatever sizes the module was traced and trained with.
+    for batch, agents in ((1, 6), (5, 6), (3, 1), (2, 2), (2, 40)):
+        assert_same_greedy(module, exported, batch, seed=batch + agents, num_agents=agents)
 
 
-def test_export_errors_name_the_problem(tmp_path):
+def inputs_of(module, num_agents, batch=1):
+    """`example_inputs` as the dict of numpy arrays an `ExportedActor` takes."""
+    names = ("grid", "vector", "positions", "alive")
+    arrays = example_inputs(module, batch, num_agents=num_agents)
+    return {k: v.numpy() for k, v in zip(names, arrays, strict=True)}
+
+
+@pytest.mark.parametrize("suffix", [".onnx", ".pt"])
+def test_export_errors_name_the_problem(tmp_path, suffix):
     module = module_for(n=3)
     with pytest.raises(ConfigError, match=r"must end in one of \['.onnx', '.pt'\]"):
         export_actor(module, tmp_path / "actor.zip")
     with pytest.raises(ConfigError, match="does not exist"):
-        ExportedActor(tmp_path / "missing.onnx")
-    export_actor(module, tmp_path / "actor.pt")
-    exported = ExportedActor(tmp_path / "actor.pt")
-    wrong = {
-        k: v.numpy()
-        for k, v in zip(
-            ("grid", "vector", "positions", "alive"),
-            example_inputs(module_for(n=4), batch=1),
-            strict=True,
-        )
-    }
-    with pytest.raises(ConfigError, match=r"grid of shape \(4, 5, 15, 15\).*trained on \(3, 5"):
-        exported(wrong)
+        ExportedActor(tmp_path / f"missing{suffix}")
+    export_actor(module, tmp_path / f"actor{suffix}")
+    exported = ExportedActor(tmp_path / f"actor{suffix}")
+    # Another view (obs_radius 5) or vector size: named, before the runtime sees it.
+    with pytest.raises(ConfigError, match=r"grid of shape \(1, 4, 5, 11, 11\); expected \(B, N, 5"):
+        exported(inputs_of(module_for(n=4, view=11), 4))
+    with pytest.raises(ConfigError, match=r"vector of shape \(1, 4, 6\).*expected \(1, 4, 5\)"):
+        exported(inputs_of(module_for(n=4, vector=6), 4))
+    ragged = inputs_of(module, 4)
+    ragged["alive"] = ragged["alive"][:, :3]
+    with pytest.raises(ConfigError, match=r"alive of shape \(1, 3\); the grid gives B = 1, N = 4"):
+        exported(ragged)
     assert cli.main(["export", str(tmp_path / "nowhere"), str(tmp_path / "a.onnx")]) == 2
+
+
+@pytest.mark.parametrize("suffix", [".onnx", ".pt"])
+def test_per_agent_mapper_export_keeps_its_team_size(tmp_path, suffix):
+    # Mapper has one network per agent: its N is part of the weights, so of the graph.
+    from rllib_abmapper.algorithms.mapper.mapper_rl_module import MapperTorchRLModule
+
+    spaces = module_for(n=3)
+    module = MapperTorchRLModule(
+        observation_space=spaces.observation_space,
+        action_space=spaces.action_space,
+        inference_only=True,
+        model_config={},
+    ).eval()
+    info = export_actor(module, tmp_path / f"mapper{suffix}")
+    assert info["team_size"] == 3
+    exported = ExportedActor(tmp_path / f"mapper{suffix}")
+    assert_same_greedy(module, exported, batch=2, seed=0)
+    with pytest.raises(ConfigError, match="one network per agent and takes exactly 3"):
+        exported(inputs_of(module, 4))
+
+
+def test_file_of_an_older_export_keeps_its_fixed_team_size(tmp_path):
+    # Files written before team sizes were free store `grid_shape` with N, and were traced
+    # with N fixed: they still refuse another N in one line, saying how to get a free one.
+    module = module_for(n=3)
+    export_actor(module, tmp_path / "new.pt")
+    script = torch.jit.load(str(tmp_path / "new.pt"))
+    old_meta = {"num_agents": 3, "num_actions": 9, "grid_shape": [3, 5, 15, 15], "vector_dim": 5}
+    torch.jit.save(
+        script, str(tmp_path / "old.pt"), _extra_files={"abmapper.json": json.dumps(old_meta)}
+    )
+    old = ExportedActor(tmp_path / "old.pt")
+    assert old(inputs_of(module, 3))[1].shape == (1, 3)
+    with pytest.raises(ConfigError, match=r"trained on \(3, 5, 15, 15\).*export it again"):
+        old(inputs_of(module, 4))
 
 
 # -- a real checkpoint ---------------------------------------------------------------------------
@@ -103,7 +149,8 @@ def test_cli_export_acts_like_the_checkpoint_on_real_episodes(
     out = tmp_path / f"policy{suffix}"
     assert cli.main(["export", tiny_checkpoint, str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "0 greedy actions differ" in printed and "(B, 4, " in printed
+    assert "at 1, 4, 9 agents: 0 greedy actions differ" in printed
+    assert "grid (B, N, 5, 15, 15)" in printed and "trained with 4" in printed
 
     exported = ExportedActor(out)
     reference = CheckpointPolicy(tiny_checkpoint, greedy=True)  # what `abmapper evaluate` runs
