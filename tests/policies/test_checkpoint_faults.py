@@ -243,12 +243,12 @@ def test_stock_ppo_checkpoints_are_named_as_foreign(checkpoints, tmp_path, capsy
 
 
 @pytest.mark.slow
-def test_checkpoint_of_another_scenario_names_both_shapes(checkpoints, tmp_path, capsys):
-    code, out, err = run(
-        ["evaluate", str(checkpoints["abmapper"]), "--scenario", "crowded_1"], capsys
-    )
+def test_checkpoint_of_another_view_names_both_shapes(checkpoints, tmp_path, capsys):
+    # Another team size runs (tests/test_team_sizes.py); another window cannot.
+    argv = ["evaluate", str(checkpoints["abmapper"]), "--scenario", "crowded_1"]
+    code, out, err = run([*argv, "--set", "obs_radius=5"], capsys)
     assert code == 2 and "success_rate" not in out
-    assert_one_line(err, "(4, 5, 15, 15)", "this scenario gives (", "shape")
+    assert_one_line(err, "(5, 15, 15) per agent", "this scenario gives (5, 11, 11)", "obs_radius")
 
 
 # -- trial and experiment folders --------------------------------------------------------------------

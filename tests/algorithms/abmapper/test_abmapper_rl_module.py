@@ -105,3 +105,36 @@ def test_blocked_move_mask_needs_the_default_observation():
             action_space=gym.spaces.MultiDiscrete([A] * 2),
             model_config={"z_neighbours": 1, "mask_blocked_moves": True},
         )
+
+
+def padded(obs, extra):
+    """`obs` with `extra` rows of agents that are not alive appended (how teams are padded)."""
+    out = {key: value.clone() for key, value in obs.items()}
+    b = obs["alive"].shape[0]
+    noise = team_obs(extra, b=b, seed=9)
+    for key in ("grid", "vector", "positions"):
+        out[key] = torch.cat([out[key], noise[key]], dim=1)
+    out["alive"] = torch.cat([out["alive"], torch.zeros(b, extra)], dim=1)
+    return out
+
+
+@pytest.mark.parametrize("order", ["index", "spatial"])
+@pytest.mark.parametrize("m", [1, 2, 3, 9])
+def test_a_module_built_for_4_agents_acts_and_values_at_any_team_size(order, m):
+    # z = 3: at m <= 3 an agent has fewer than z others; the critic attends to those it has.
+    module = make_module(4, z_neighbours=3, agent_order=order)
+    obs = team_obs(m, b=2, seed=m)
+    actions = torch.randint(0, A, (2, m), generator=torch.Generator().manual_seed(m))
+    big, big_actions = padded(obs, 3), torch.cat([actions, torch.zeros(2, 3, dtype=torch.long)], 1)
+    with torch.no_grad():
+        logits = module.forward_inference({"obs": obs})["action_dist_inputs"]
+        q = module.q_values(obs, actions)
+        values = module.compute_values({"obs": obs, "actions": actions})
+        # The same team padded with 3 rows that are not alive: the live agents' outputs do not
+        # change (what a team padded to a larger size relies on).
+        big_logits = module.actor_logits(big)
+        big_q = module.q_values(big, big_actions)
+    assert logits.shape == (2, m * A) and q.shape == (2, m, A) and values.shape == (2, m)
+    assert torch.isfinite(q).all() and torch.isfinite(values).all()
+    torch.testing.assert_close(big_logits[:, :m], logits.reshape(2, m, A), atol=1e-6, rtol=0)
+    torch.testing.assert_close(big_q[:, :m], q, atol=1e-6, rtol=0)
