@@ -119,8 +119,9 @@ class TeamWrapper(MultiAgentEnv):
         image_layout: `"auto"`, `"chw"` or `"hwc"` for rank-3 observations.
         position_key: info key of an agent's `(row, col)`; missing keys fall back to slots.
         team_reward: `"mean"` or `"sum"` over the agents that acted.
-        max_agents: rows `N`; at least the number of possible agents (more pads further, e.g.
-            to reuse a module trained with a larger team).
+        max_agents: rows `N`; at least the number of possible agents (more pads further with
+            rows that never act). An ABMapper module acts for any `N`, whatever team size it was
+            trained with, so this need not match the training's.
         expert_key: info key of an acting agent's expert action (module docstring); None for no
             labels.
 

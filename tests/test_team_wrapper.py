@@ -425,3 +425,45 @@ def test_imitation_trains_on_a_wrapped_env_with_its_own_expert(ray_session):
     # The policy moves toward the labels of the env's own expert, on states it never trained
     # on: measured 1.61 -> 0.30 (seed 0), 1.62 -> 0.46 and 1.60 -> 0.46 (seeds 1, 2).
     assert after < before - 0.5, (before, after)
+
+
+@pytest.mark.slow
+def test_module_trained_on_6_wrapped_agents_acts_for_other_team_sizes(ray_session):
+    algo = wrapped_config("join_leave_grid_team", minibatch_size=128, num_epochs=1).build_algo()
+    try:
+        algo.train()
+        module = algo.get_module("team")
+    finally:
+        algo.stop()
+    assert module.num_agents == 6  # the team size it was built and trained with
+
+    def logits_of(team_obs):
+        batch = {k: torch.from_numpy(v)[None] for k, v in team_obs.items()}
+        with torch.no_grad():
+            flat = module.forward_inference({Columns.OBS: batch})[Columns.ACTION_DIST_INPUTS]
+        return flat.reshape(-1, module.num_actions).numpy()  # (M, A)
+
+    for m in (1, 11):
+        # The same robots wrapped as they are, and padded with 4 rows that never act: the
+        # module's greedy choice for every acting robot is the same (up to float ties).
+        robots = {"height": 10, "width": 10, "max_agents": m, "initial_agents": 1}
+        plain = TeamWrapper(ParallelPettingZooEnv(JoinLeaveGridEnv(**robots)))
+        padded = TeamWrapper(ParallelPettingZooEnv(JoinLeaveGridEnv(**robots)), max_agents=m + 4)
+        obs, _ = plain.reset(seed=0)
+        padded_obs, _ = padded.reset(seed=0)
+        steps, done = 0, False
+        while not done:
+            logits = logits_of(obs[TEAM_AGENT_ID])
+            padded_logits = logits_of(padded_obs[TEAM_AGENT_ID])
+            assert logits.shape == (m, 5) and padded_logits.shape == (m + 4, 5)
+            alive = obs[TEAM_AGENT_ID]["alive"] > 0.5
+            actions = logits.argmax(-1)
+            top2 = np.sort(logits, axis=-1)[:, -2:]
+            tie = top2[:, 1] - top2[:, 0] < 1e-5
+            assert ((padded_logits[:m].argmax(-1) == actions) | tie | ~alive).all()
+            obs, _, terminated, truncated, _ = plain.step({TEAM_AGENT_ID: actions})
+            padded_actions = np.concatenate([actions, np.zeros(4, np.int64)])
+            padded_obs, *_ = padded.step({TEAM_AGENT_ID: padded_actions})
+            done = terminated["__all__"] or truncated["__all__"]
+            steps += 1
+        assert steps > 5
