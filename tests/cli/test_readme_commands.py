@@ -139,6 +139,11 @@ COMMANDS: dict[str, Step] = {
         ("--yield-conflicts", "--yield-conflicts --episodes 2"),
         expect=(r"'route_planning': 'around_finished'", REPORT),
     ),
+    "abmapper evaluate CHECKPOINT --scenario non_crowded --set agent_conflicts=yield": run(
+        ("CHECKPOINT", "results/abmapper-crowded-1"),
+        ("--scenario non_crowded", "--scenario tiny --set num_agents=7 --episodes 2"),
+        expect=(r"'num_agents': 7", REPORT),
+    ),
     # The `rllib` command (its own results folder, so the AB-Mapper block below starts afresh).
     "rllib train file tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
         ("--storage-path results", "--storage-path results_rllib --stop-iters 1"),
