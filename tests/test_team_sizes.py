@@ -10,17 +10,17 @@ import json
 import numpy as np
 import pytest
 import torch
-from cli_helpers import run
+from cli_helpers import assert_one_line, run
+from module_helpers import spaces
 from PIL import Image
 
 from rllib_abmapper import cli
+from rllib_abmapper.algorithms.mapper.mapper_rl_module import MapperTorchRLModule
 from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
 from rllib_abmapper.evaluation import evaluate
 from rllib_abmapper.exported_actor import ExportedActor
 from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 from rllib_abmapper.team_form import team_observation
-
-pytestmark = pytest.mark.slow
 
 #: Team sizes, each with the `--set` overrides its map needs (40 robots do not fit tiny's 9 x 9).
 SIZES = {1: [], 7: [], 40: ["map_height=20", "map_width=20"]}
@@ -38,6 +38,7 @@ def set_flags(m):
     return [f"--set=num_agents={m}", *(f"--set={item}" for item in SIZES[m])]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("m", SIZES)
 def test_evaluate_runs_the_checkpoint_at_any_team_size(tiny_checkpoint, m):
     batched = evaluate(env_config(m), CheckpointPolicy(tiny_checkpoint, seed=5), 4, batch_size=4)
@@ -48,6 +49,7 @@ def test_evaluate_runs_the_checkpoint_at_any_team_size(tiny_checkpoint, m):
     np.testing.assert_equal(alone.episodes, batched.episodes)  # NaN extra time == NaN
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("m", SIZES)
 def test_cli_evaluate_and_render_run_the_checkpoint_at_any_team_size(
     tiny_checkpoint, tmp_path, capsys, m
@@ -80,6 +82,7 @@ def exported(tiny_checkpoint, tmp_path_factory):
     return files
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", [".onnx", ".pt"])
 @pytest.mark.parametrize("m", SIZES)
 def test_exported_file_takes_the_module_actions_at_any_team_size(
@@ -108,3 +111,18 @@ def test_exported_file_takes_the_module_actions_at_any_team_size(
             out = world.step(actions[0])  # the exported file drives the episode
             grid, vector = out.grid, out.vector
     assert decisions > 10 * m and ties <= decisions // 100
+
+
+def test_per_agent_mapper_checkpoint_runs_only_at_its_team_size(tmp_path, capsys):
+    # Mapper's actors are one network per agent slot: another team size has no weights.
+    obs_space, action_space = spaces(4)
+    module = MapperTorchRLModule(
+        observation_space=obs_space, action_space=action_space, inference_only=True
+    )
+    module.save_to_path(tmp_path / "ckpt" / "learner_group" / "learner" / "rl_module" / "team")
+    argv = ["evaluate", str(tmp_path / "ckpt"), "--scenario", "tiny", "--episodes", "1"]
+    code, out, err = run(argv, capsys)
+    assert code == 0 and "success_rate" in out, err
+    code, out, err = run([*argv, "--set", "num_agents=5"], capsys)
+    assert code == 2 and "success_rate" not in out
+    assert_one_line(err, "MapperTorchRLModule has one network per agent, trained with 4 agents")
