@@ -5,10 +5,12 @@
 Plays a checkpoint (sampled actions, as `abmapper evaluate` without `--greedy`) and LRA* on
 `map_seed` 100-104 x `--episodes` episodes (seeds 50000+) of each team setting below, under
 `agent_conflicts: yield` and `route_planning: around_finished` (the settings `crowded_1.yaml`
-trains with), and prints per setting both success rates with 95% intervals and their paired
-difference over the shared episodes. Each (setting, map, policy) is one `evaluate` call, the
-numbers of `abmapper evaluate --seed 50000 --set map_seed=M ...`; its episodes go to
-`DIR/<setting>-<map>-<policy>.jsonl` as they end, and a rerun skips the files already complete.
+trains with; with `--paper-rules` the paper's conflict rule instead, the learned team yielding
+as LRA* does, `--yield-conflicts`: the README's results table), and prints per setting both
+success rates with 95% intervals and their paired difference over the shared episodes. Each
+(setting, map, policy) is one `evaluate` call, the numbers of `abmapper evaluate --seed 50000
+--set map_seed=M ...`; its episodes go to `DIR/<setting>-<map>-<policy>.jsonl` as they end, and
+a rerun skips the files already complete.
 """
 
 from __future__ import annotations
@@ -36,18 +38,20 @@ SETTINGS = (
     ("crowded_3-175", {"scenario": "crowded_3"}),
 )
 RULES = {"agent_conflicts": "yield", "route_planning": "around_finished"}
+PAPER_RULES = {"route_planning": "around_finished"}
 SEED = 50000
 
 
 def play(checkpoint: str, name: str, world: dict[str, Any], policy: str, args: Any) -> list:
     """The episodes' success rates of one `evaluate` call, from its file when complete."""
-    path = Path(args.out) / f"{name}-{world['map_seed']}-{policy}.jsonl"
+    rules = "-paper" if args.paper_rules else ""
+    path = Path(args.out) / f"{name}{rules}-{world['map_seed']}-{policy}.jsonl"
     if path.is_file():
         lines = [json.loads(line) for line in path.read_text().splitlines()]
         if len(lines) == args.episodes:
             return [r["success_rate"] for r in sorted(lines, key=lambda r: r["episode"])]
     maker = (
-        (lambda: CheckpointPolicy(checkpoint, seed=SEED))
+        (lambda: CheckpointPolicy(checkpoint, seed=SEED, yield_to_priority=args.paper_rules))
         if policy == "learned"
         else (lambda: LRAStarPolicy(seed=SEED))
     )
@@ -80,6 +84,9 @@ def main() -> None:
     parser.add_argument("--map-seeds", type=int, nargs="+", default=[100, 101, 102, 103, 104])
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--settings", nargs="+", default=[name for name, _ in SETTINGS])
+    parser.add_argument(
+        "--paper-rules", action="store_true", help="the paper's conflict rule, the team yielding"
+    )
     args = parser.parse_args()
     Path(args.out).mkdir(parents=True, exist_ok=True)
 
@@ -91,7 +98,7 @@ def main() -> None:
         start = time.perf_counter()
         rates: dict[str, list[float]] = {"learned": [], "lra_star": []}
         for map_seed in args.map_seeds:
-            world = {**config, **RULES, "map_seed": map_seed}
+            world = {**config, **(PAPER_RULES if args.paper_rules else RULES), "map_seed": map_seed}
             for policy in rates:
                 rates[policy] += play(args.checkpoint, name, world, policy, args)
         learned, lra = (np.array(rates[p]) for p in ("learned", "lra_star"))
