@@ -164,6 +164,7 @@ def _export_onnx(
     axes: dict[int, Any] = {0: torch.export.Dim("batch", min=1)}
     if meta["team_size"] == "any":
         axes[1] = torch.export.Dim("agents", min=1)
+        _forget_rnn_dispatch()
     program = torch.onnx.export(
         actor,
         inputs,
@@ -179,12 +180,33 @@ def _export_onnx(
         # The exporter annotates the recurrent layers' outputs, and from them the graph's, with
         # the traced team size, though no operation depends on it: onnxruntime would warn on
         # every call at another size. Drop the inner annotations and free the outputs' axis 1.
+        fixed = [i.name for i in model.graph.input if i.type.tensor_type.shape.dim[1].dim_value]
+        if fixed:  # never write a file whose metadata says more than its graph takes
+            raise RuntimeError(
+                f"export: the ONNX exporter fixed the agent axis of {fixed} at "
+                f"{meta['trained_num_agents']}; export to .pt (TorchScript) instead"
+            )
         del model.graph.value_info[:]
         for output in model.graph.output:
             output.type.tensor_type.shape.dim[1].dim_param = "agents"
     entry = model.metadata_props.add()
     entry.key, entry.value = "abmapper", json.dumps(meta)
     onnx.save(model, str(out))
+
+
+def _forget_rnn_dispatch() -> None:
+    """Makes the next ONNX export trace BicNet's GRU / LSTM with a free sequence length.
+
+    With dynamic shapes torch's exporter swaps in a loop decomposition of `aten.gru` and
+    `aten.lstm` for the export, but the ops' dispatch cache keeps the kernel of the first export
+    in a process: from the second export on the recurrent layers were unrolled over the traced
+    team size, fixing the agent axis (measured with torch 2.13: a second export of the same
+    module had inputs `(batch, 4, ...)`). Emptying the cache lets the swap take effect again.
+    """
+    for op in (torch.ops.aten.gru.input, torch.ops.aten.lstm.input):
+        cache = getattr(op, "_dispatch_cache", None)  # private; absent in other versions
+        if isinstance(cache, dict):
+            cache.clear()
 
 
 def check_sizes(module: nn.Module) -> tuple[int, ...]:

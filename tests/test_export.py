@@ -74,6 +74,15 @@ def test_exported_actor_equals_module_with_dynamic_batch_and_team(tmp_path, suff
         assert_same_greedy(module, exported, batch, seed=batch + agents, num_agents=agents)
 
 
+def test_onnx_exports_in_one_process_all_keep_the_team_axis_free(tmp_path):
+    # torch's exporter swaps BicNet's GRU for a loop only on the first export of a process
+    # unless `export` empties the op's dispatch cache: the second file came out fixed at N.
+    module = module_for(n=4)
+    for k in range(3):
+        export_actor(module, tmp_path / f"actor{k}.onnx")
+        assert_same_greedy(module, ExportedActor(tmp_path / f"actor{k}.onnx"), 2, k, 7)
+
+
 def inputs_of(module, num_agents, batch=1):
     """`example_inputs` as the dict of numpy arrays an `ExportedActor` takes."""
     names = ("grid", "vector", "positions", "alive")
