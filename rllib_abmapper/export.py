@@ -182,7 +182,7 @@ def _export_onnx(
         # every call at another size. Drop the inner annotations and free the outputs' axis 1.
         fixed = [i.name for i in model.graph.input if i.type.tensor_type.shape.dim[1].dim_value]
         if fixed:  # never write a file whose metadata says more than its graph takes
-            raise RuntimeError(
+            raise ConfigError(  # one line from the CLI, as every refusal
                 f"export: the ONNX exporter fixed the agent axis of {fixed} at "
                 f"{meta['trained_num_agents']}; export to .pt (TorchScript) instead"
             )
