@@ -213,8 +213,18 @@ def test_evaluate_rejects_bad_arguments_by_name():
 
 
 def test_checkpoint_mismatch_is_reported_before_any_worker_starts(crowded_1_checkpoint):
-    with pytest.raises(ConfigError, match=r"observations of shape \(35, 5, 15, 15\)"):
-        evaluate({"scenario": "tiny"}, CheckpointPolicy(crowded_1_checkpoint), 4, workers=2)
+    # Another view (obs_radius 5: 11 x 11 windows); another team size is no mismatch.
+    world = {"scenario": "tiny", "obs_radius": 5}
+    with pytest.raises(ConfigError, match=r"observations of shape \(5, 15, 15\) per agent"):
+        evaluate(world, CheckpointPolicy(crowded_1_checkpoint), 4, workers=2)
+
+
+def test_workers_play_a_checkpoint_at_another_team_size(crowded_1_checkpoint):
+    # A 35-agent module on tiny's 4 robots, in 2 worker processes: the same episodes as in one.
+    policy = CheckpointPolicy(crowded_1_checkpoint, seed=3)
+    spread = evaluate({"scenario": "tiny"}, policy, 4, batch_size=2, workers=2)
+    assert [e["num_agents"] for e in spread.episodes] == [4] * 4
+    np.testing.assert_equal(spread.episodes, evaluate({"scenario": "tiny"}, policy, 4).episodes)
 
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
