@@ -177,15 +177,15 @@ def _export_onnx(
     )
     model = program.model_proto
     if meta["team_size"] == "any":
-        # The exporter annotates the recurrent layers' outputs, and from them the graph's, with
-        # the traced team size, though no operation depends on it: onnxruntime would warn on
-        # every call at another size. Drop the inner annotations and free the outputs' axis 1.
         fixed = [i.name for i in model.graph.input if i.type.tensor_type.shape.dim[1].dim_value]
         if fixed:  # never write a file whose metadata says more than its graph takes
             raise ConfigError(  # one line from the CLI, as every refusal
-                f"export: the ONNX exporter fixed the agent axis of {fixed} at "
-                f"{meta['trained_num_agents']}; export to .pt (TorchScript) instead"
+                f"export: the ONNX exporter fixed the agent axis of {fixed}; export to .pt "
+                "(TorchScript) instead"
             )
+        # The exporter annotates the recurrent layers' outputs, and from them the graph's, with
+        # the traced team size, though no operation depends on it: onnxruntime would warn on
+        # every call at another size. Drop the inner annotations and free the outputs' axis 1.
         del model.graph.value_info[:]
         for output in model.graph.output:
             output.type.tensor_type.shape.dim[1].dim_param = "agents"
