@@ -65,6 +65,9 @@ def test_train_resume_evaluate_roundtrip(tmp_path):
         assert ev.returncode == 0, ev.stderr[-3000:]
         assert "success_rate" in ev.stdout and "checkpoint" in ev.stdout
 
-    wrong = abmapper("evaluate", experiment, "--scenario", "crowded_1", "--episodes", 1)
+    # Another team size (crowded I's 35 robots) runs; another view is refused in one line.
+    other = abmapper("evaluate", experiment, "--scenario", "crowded_1", "--episodes", 1)
+    assert other.returncode == 0 and "success_rate" in other.stdout, other.stderr[-3000:]
+    wrong = abmapper("evaluate", experiment, "--set", "obs_radius=5", "--episodes", 1)
     assert wrong.returncode == 2
     assert "trained on observations of shape" in wrong.stderr
