@@ -18,8 +18,10 @@ every map.
 
 Keys (defaults in `DEFAULTS`): `episodes` (per map, >= 1), `map_seeds` (distinct ints >= 0, not
 the training `map_seed`), `seed` (>= 0), `baseline` (a classical policy of `abmapper evaluate
---policy`, or null for none), `greedy` (false: sampled actions), `yield_conflicts` (false; the
-`--yield-conflicts` of `abmapper evaluate`), `set` (env_config overrides of the evaluation).
+--policy`, or null for none), `greedy` (false: sampled actions), `shield` (`none`: the learned
+team acts alone and an `lra_star` baseline yields, its default; `yield` or `pibt`: both act
+through that shield, the `--shield` of `abmapper evaluate`), `yield_conflicts` (false; true is
+the old spelling of `shield: yield`), `set` (env_config overrides of the evaluation).
 `check_final_evaluation` checks them before Ray starts (called by `tuned_yaml`);
 `run_final_evaluations` runs them after training (called by `abmapper train`).
 """
@@ -43,6 +45,7 @@ import yaml
 
 from rllib_abmapper.env.config import ConfigError, make_env_config
 from rllib_abmapper.evaluation import EvaluationReport, Policy, evaluate
+from rllib_abmapper.policies.shielding import SHIELDS
 
 __all__ = [
     "BASELINES",
@@ -62,6 +65,7 @@ DEFAULTS: dict[str, Any] = {
     "seed": 50000,
     "baseline": "lra_star",
     "greedy": False,
+    "shield": "none",
     "yield_conflicts": False,
     "set": {},
 }
@@ -85,7 +89,8 @@ class FinalEvaluation:
         seed: episode `k` of every map is the world reset with seed `seed + k`.
         baseline: a `BASELINES` name, or None.
         greedy: the learned policy takes its most likely actions (else it samples).
-        yield_conflicts: the learned team settles conflicts between its own moves by priority.
+        shield: the shield the learned team (and an `lra_star` baseline, unless `none`) acts
+            through: `none`, `yield` or `pibt` (`policies.shielding.SHIELDS`).
         env_config: the evaluation world without `map_seed` (the training one, `set:` applied,
             `TRAINING_ONLY` keys removed).
     """
@@ -95,7 +100,7 @@ class FinalEvaluation:
     seed: int
     baseline: str | None
     greedy: bool
-    yield_conflicts: bool
+    shield: str
     env_config: dict[str, Any] = field(default_factory=dict)
 
     def world(self, map_seed: int) -> dict[str, Any]:
@@ -164,6 +169,16 @@ def check_final_evaluation(
         for key in ("greedy", "yield_conflicts")
         if not isinstance(spec[key], bool)
     )
+    shield = spec["shield"]
+    if shield not in SHIELDS:
+        errors.append(f"{where}.shield: unknown shield {shield!r}; allowed: {', '.join(SHIELDS)}")
+    elif spec["yield_conflicts"] is True:
+        if shield not in ("none", "yield"):
+            errors.append(
+                f"{where}.yield_conflicts: true is shield: yield, but shield is {shield!r}; "
+                "give one of the two"
+            )
+        shield = "yield"
     overrides = spec["set"]
     if not isinstance(overrides, Mapping):
         errors.append(f"{where}.set: expected a mapping of env_config keys, got {overrides!r}")
@@ -225,7 +240,7 @@ def check_final_evaluation(
         seed=seed,
         baseline=baseline,
         greedy=spec["greedy"],
-        yield_conflicts=spec["yield_conflicts"],
+        shield=shield,
         env_config=world,
     )
 
@@ -276,9 +291,9 @@ def rerun_command(
     words += ["--scenario", scenario, "--episodes", str(evaluation.episodes)]
     words += ["--seed", str(evaluation.seed)]
     if policy == "checkpoint":
-        words += (["--greedy"] if evaluation.greedy else []) + (
-            ["--yield-conflicts"] if evaluation.yield_conflicts else []
-        )
+        words += ["--greedy"] if evaluation.greedy else []
+    if evaluation.shield != "none" and policy in ("checkpoint", "lra_star"):
+        words += ["--shield", evaluation.shield]
     for key, value in world.items():
         words += ["--set", f"{key}={_yaml_value(value)}"]
     line = " ".join(shlex.quote(w) for w in words)
@@ -349,12 +364,14 @@ def format_report(
     return "\n".join(lines)
 
 
-def _baseline_policy(name: str, seed: int) -> Policy:
+def _baseline_policy(name: str, seed: int, shield: str) -> Policy:
     from rllib_abmapper.evaluation import RandomPolicy
     from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
     if name == "random":
         return RandomPolicy(seed=seed)
+    if name == "lra_star" and shield != "none":
+        return LRAStarPolicy(shield=shield, seed=seed)
     return LRAStarPolicy(yield_to_priority=name == "lra_star", seed=seed)
 
 
@@ -389,12 +406,14 @@ def run_final_evaluation(
             ckpt_dir,
             greedy=evaluation.greedy,
             seed=seed,
-            yield_to_priority=evaluation.yield_conflicts,
+            shield=evaluation.shield,
         )
 
     makers: dict[str, Callable[[], Policy]] = {f"learned ({ckpt_dir.name})": learned}
     if evaluation.baseline is not None:
-        makers[evaluation.baseline] = lambda: _baseline_policy(evaluation.baseline, seed)
+        makers[evaluation.baseline] = lambda: _baseline_policy(
+            evaluation.baseline, seed, evaluation.shield
+        )
     reports = {label: EvaluationReport() for label in makers}
     per_map: dict[str, list[float]] = {label: [] for label in makers}
     result: dict[str, Any] = {

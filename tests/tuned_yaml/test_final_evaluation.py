@@ -62,6 +62,13 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
         ({"map_seeds": [7]}, {"scenario": "tiny", "map_seed": 7}, {}, "7 is the map the policy"),
         ({"baseline": "lra"}, None, {}, "allowed: lra_star, lra_star_no_yield, random, or null"),
         ({"greedy": "yes"}, None, {}, "final_evaluation.greedy: expected true or false"),
+        ({"shield": "pbit"}, None, {}, "final_evaluation.shield: unknown shield 'pbit'; allowed:"),
+        (
+            {"shield": "pibt", "yield_conflicts": True},
+            None,
+            {},
+            "final_evaluation.yield_conflicts: true is shield: yield, but shield is 'pibt'",
+        ),
         ({"episode": 5}, None, {}, "unknown key 'episode'; allowed: episodes, map_seeds"),
         ({"set": {"num_agent": 3}}, None, {}, "env_config.num_agent: unknown key"),
         (
@@ -142,15 +149,27 @@ _SETTINGS = st.dictionaries(
 @given(_SETTINGS)
 def test_printed_command_sets_exactly_the_evaluation_world(world):
     evaluation = FinalEvaluation(
-        3, (100,), 50000, "lra_star", False, True, {"scenario": "tiny", **world}
+        3, (100,), 50000, "lra_star", False, "pibt", {"scenario": "tiny", **world}
     )
     words = shlex.split(rerun_command(evaluation, "checkpoint", 100, Path("/x/checkpoint_000001")))
     args = cli.build_parser().parse_args(words[1:])
     assert (args.checkpoint, args.scenario, args.episodes, args.seed) == (
         "/x/checkpoint_000001", "tiny", 3, 50000,
     )  # fmt: skip
-    assert args.yield_conflicts and not args.greedy
+    assert args.shield == "pibt" and not args.greedy
     assert cli._key_values(args.set, "--set") == {**world, "map_seed": 100}
+    # The baseline acts through the same shield; a random baseline has none to take.
+    baseline = cli.build_parser().parse_args(
+        shlex.split(rerun_command(evaluation, "lra_star", 100))[1:]
+    )
+    assert (baseline.policy, baseline.shield) == ("lra_star", "pibt")
+    assert "--shield" not in rerun_command(evaluation, "random", 100)
+
+
+def test_yield_conflicts_is_the_old_spelling_of_shield_yield():
+    (exp,) = tuned_yaml.parse_experiments(_experiment({"yield_conflicts": True}, None), "f.yaml")
+    assert exp.final_evaluation.shield == "yield"
+    assert "--shield yield" in rerun_command(exp.final_evaluation, "checkpoint", 100)
 
 
 def test_nothing_is_evaluated_after_a_failed_or_searched_training(tmp_path, capsys):
@@ -181,7 +200,7 @@ def test_printed_commands_rerun_each_map_and_results_are_written_map_by_map(
         50000,
         "lra_star",
         False,
-        False,
+        "none",
         {"scenario": "tiny", "agent_conflicts": "yield"},
     )
     result = run_final_evaluation("exp", evaluation, tiny_checkpoint, out_dir=tmp_path)
