@@ -32,7 +32,8 @@ import numpy as np
 from ray.rllib.env.env_context import EnvContext
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
-from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.config import MAX_MAP_SIDE, ConfigError
+from rllib_abmapper.env.episode_sampling import SAMPLING_KEY, EpisodeSampler
 from rllib_abmapper.env.grid_world import ACTIVE, REACHED, GridWorld, StepResult, check_actions
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.team_form import (
@@ -53,6 +54,9 @@ from rllib_abmapper.team_form import (
     team_reward,
     team_step_return,
 )
+
+#: `infos["team"]` key of the episode's real team size (with `episode_sampling`).
+NUM_AGENTS = "num_agents"
 
 #: The single RLlib agent id of `TeamMAPFEnv` (`team_form.TEAM_ID`; kept for old imports).
 TEAM_AGENT_ID = TEAM_ID
@@ -120,6 +124,11 @@ class TeamMAPFEnv(_MAPFEnvBase):
     ABMapper's imitation term. The expert draws from its own generator, so the episodes are the
     same with and without it.
 
+    With `episode_sampling` (`env/episode_sampling.py`) each reset draws the episode's settings
+    (team size, obstacles, map) from a generator seeded by `seed`; every array above has the
+    largest drawn team size `N` rows, rows past the episode's `num_agents` (also in every info)
+    are padding: `alive` 0, `agent_rewards` 0, `agent_dones` True, their actions ignored.
+
     Args:
         config: an `env_config` dict (RLlib passes an `EnvContext`), merged over its scenario.
 
@@ -128,11 +137,25 @@ class TeamMAPFEnv(_MAPFEnvBase):
     """
 
     def __init__(self, config: EnvConfigLike = None):
+        config = _per_copy_seed(config)
+        self._sampler: EpisodeSampler | None = None
+        if config is not None and config.get(SAMPLING_KEY) is not None:
+            self._sampler = EpisodeSampler(config)
+            config = {**self._sampler.base, **self._sampler.largest_setting()}
         super().__init__(config)
         world = self.world
-        n, obs = world.num_agents, world.observer
+        obs = world.observer
         c, v = obs.num_channels, obs.size
-        extent = float(max(world.grid_map.height, world.grid_map.width))
+        if self._sampler is None:
+            n = world.num_agents
+            extent = float(max(world.grid_map.height, world.grid_map.width))
+        else:
+            # Fixed spaces over every drawn episode: the largest team, positions on any map.
+            n, extent = self._sampler.max_agents, float(MAX_MAP_SIDE)
+        #: Rows of every observation and info array (the padded team size).
+        self.team_size = n
+        # A padding row's vector: the point of the vector space nearest 0.
+        self._pad_vector = np.clip(0.0, obs.vector_low, obs.vector_high).astype(np.float32)
         space = team_observation_space(
             n, c, v, obs.vector_low, obs.vector_high, position_bounds=(0.0, extent)
         )
@@ -161,10 +184,19 @@ class TeamMAPFEnv(_MAPFEnvBase):
             `({"team": obs}, {"team": info})`.
         """
         super().reset(seed=seed, options=options)  # seeds gym's np_random for API parity
-        grid, vector = self.world.reset(seed=seed, options=options)
-        if self._expert is not None and seed is not None:
+        world_seed = seed
+        if self._sampler is not None:
+            if options:
+                raise ConfigError(
+                    f"reset options: scripted episodes need a fixed setting; drop "
+                    f"env_config.{SAMPLING_KEY} or the options"
+                )
+            # Every draw, the world's episode included, follows the sampler's generator.
+            self.world, world_seed, _ = self._sampler.next_episode(seed)
+        grid, vector = self.world.reset(seed=world_seed, options=options)
+        if self._expert is not None and world_seed is not None:
             # The same seed gives the same labels too, not only the same episode.
-            self._expert.rng = np.random.default_rng([seed, 1])
+            self._expert.rng = np.random.default_rng([world_seed, 1])
         self._needs_reset = False
         n = self.world.num_agents
         info = {
@@ -173,7 +205,8 @@ class TeamMAPFEnv(_MAPFEnvBase):
             AGENT_REACHED: np.zeros(n, bool),
         }
         self._add_expert_actions(info)
-        return team_reset_return(team_observation(self.world, grid, vector), info)
+        obs = team_observation(self.world, grid, vector)
+        return team_reset_return(*self._padded(obs, info))
 
     def step(self, action_dict: Mapping[str, Any]) -> StepReturn:
         """Advances the world one step with one action per robot.
@@ -191,7 +224,9 @@ class TeamMAPFEnv(_MAPFEnvBase):
         """
         world = self.world
         self._check_running()
-        actions = team_actions(action_dict, world.num_agents, world.num_actions)
+        # Padding rows' actions are checked for range, then dropped.
+        actions = team_actions(action_dict, self.team_size, world.num_actions)
+        actions = actions[: world.num_agents]
         was_active = world.status == ACTIVE
         out = self._step_world(actions)
 
@@ -205,8 +240,30 @@ class TeamMAPFEnv(_MAPFEnvBase):
         if world.episode_over:
             info[EPISODE_METRICS] = world.metrics()
         self._add_expert_actions(info)
-        obs = team_observation(world, out.grid, out.vector)
+        obs, info = self._padded(team_observation(world, out.grid, out.vector), info)
         return team_step_return(obs, reward, bool(out.terminated), bool(out.truncated), info)
+
+    def _padded(
+        self, obs: dict[str, np.ndarray], info: dict[str, Any]
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """`obs` and `info` with `team_size` rows: the episode's robots, then padding rows."""
+        if self._sampler is None:
+            return obs, info
+        n, size = self.world.num_agents, self.team_size
+        info[NUM_AGENTS] = n
+        if n == size:
+            return obs, info
+        pad = size - n
+        # Padding: a zero view, the nearest-0 vector, position (0, 0), alive 0.
+        fills = {VECTOR: self._pad_vector, AGENT_DONES: True}
+        for part in (obs, info):
+            for key, value in part.items():
+                if isinstance(value, np.ndarray):
+                    rows = np.broadcast_to(
+                        np.asarray(fills.get(key, 0), value.dtype), (pad, *value.shape[1:])
+                    )
+                    part[key] = np.concatenate([value, rows])
+        return obs, info
 
     def _add_expert_actions(self, info: dict[str, Any]) -> None:
         if self._expert is None:
@@ -248,6 +305,11 @@ class PerAgentMAPFEnv(_MAPFEnvBase):
             raise ConfigError(
                 "expert_actions: only the team env (abmapper_team, TeamMAPFEnv) adds expert "
                 "labels to its infos; allowed here: false"
+            )
+        if world.config.episode_sampling is not None:
+            raise ConfigError(
+                f"{SAMPLING_KEY}: only the team env (abmapper_team, TeamMAPFEnv) draws settings "
+                "per episode (its agent set is fixed); allowed here: unset"
             )
         obs = world.observer
         c, v = obs.num_channels, obs.size

@@ -139,6 +139,9 @@ class EnvConfig(BaseModel):
     expert_actions: bool = False
     flatten_observations: bool = False
     seed: int | None = None
+    # Settings drawn per episode by the team front-end (env/episode_sampling.py; not in the
+    # paper): field -> list of values or {range: [low, high]}. The world itself ignores it.
+    episode_sampling: dict[str, Any] | None = None
 
     @field_validator("horizon")
     @classmethod

@@ -408,6 +408,8 @@ def resolve_map_files(value: Any, base_dir: str) -> Any:
             if key == "map_file" and _is_search_space(sub):
                 kind, args = next(iter(sub.items()))
                 sub = {kind: [resolve(a) for a in args] if isinstance(args, list) else args}
+            elif key == "map_file" and isinstance(sub, list):  # an episode_sampling list
+                sub = [resolve(a) for a in sub]
             elif key == "map_file":
                 sub = resolve(sub)
             else:
@@ -420,11 +422,13 @@ def resolve_map_files(value: Any, base_dir: str) -> Any:
 
 
 def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
-    """Builds one world per candidate env config (every grid-search and choice value).
+    """Builds one world per candidate env config (every grid-search and choice value), and
+    one per map its `episode_sampling` can draw.
 
     So a missing or malformed map, more agents than free cells or unreachable fixed tasks fail
     here, before Ray starts, and not in a trial.
     """
+    from rllib_abmapper.env.episode_sampling import check_episode_sampling
     from rllib_abmapper.env.grid_world import GridWorld
 
     if not all(_valid_search_space(spec) for _, spec in _search_leaves(env_config)):
@@ -436,6 +440,8 @@ def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
         else:
             try:
                 GridWorld(concrete)
+                # Every map an episode can draw, with the largest team, before Ray starts.
+                check_episode_sampling(concrete)
                 continue
             except ConfigError as err:
                 msg = f"{where}{label}: {err}"
