@@ -191,7 +191,7 @@ class EpisodeSampler:
         if world is None:
             if len(self._worlds) >= CACHE_SIZE:
                 self._worlds.popitem(last=False)
-            world = self._worlds[key] = GridWorld({**self.base, **setting})
+            world = self._worlds[key] = _build(self.base, setting)
         else:
             self._worlds.move_to_end(key)
         return world
@@ -245,11 +245,16 @@ def check_episode_sampling(config: Mapping[str, Any]) -> None:
         return
     sampler = EpisodeSampler(config)
     for setting in sampler.check_settings():
-        try:
-            GridWorld({**sampler.base, **setting})
-        except ConfigError as err:
-            detail = str(err).removeprefix("invalid environment config: ")
-            drawn = ", ".join(f"{k}={v!r}" for k, v in setting.items())
-            raise ConfigError(
-                f"env_config.{SAMPLING_KEY}: the drawn setting {drawn} fails: {detail}"
-            ) from None
+        _build(sampler.base, setting)
+
+
+def _build(base: Mapping[str, Any], setting: Mapping[str, Any]) -> GridWorld:
+    """The world of one drawn setting; its ConfigError names the setting."""
+    try:
+        return GridWorld({**base, **setting})
+    except ConfigError as err:
+        detail = str(err).removeprefix("invalid environment config: ")
+        drawn = ", ".join(f"{k}={v!r}" for k, v in setting.items())
+        raise ConfigError(
+            f"env_config.{SAMPLING_KEY}: the drawn setting {drawn} fails: {detail}"
+        ) from None
