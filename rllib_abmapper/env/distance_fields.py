@@ -196,8 +196,20 @@ class DistanceOracle:
 
 _SHARED: dict[tuple, DistanceOracle] = {}
 _SHARED_MAX = 8
+#: The most maps `reserve_shared_oracles` keeps tables of (each crowded I map's: about 3.5 MB).
+MAX_SHARED_ORACLES = 64
 # Maps whose full tables take at most this much are computed in one go when first shared.
 _WARM_BYTES = 256 << 20
+
+
+def reserve_shared_oracles(count: int) -> None:
+    """Lets the process keep the tables of `count` maps (at most `MAX_SHARED_ORACLES`).
+
+    Episodes that draw their map from more than the default 8 (`env/episode_sampling.py`) would
+    otherwise rebuild a map's tables (40-75 ms on a crowded I map, measured) at most resets.
+    """
+    global _SHARED_MAX
+    _SHARED_MAX = max(_SHARED_MAX, min(int(count), MAX_SHARED_ORACLES))
 
 
 def shared_oracle(

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
+from rllib_abmapper.env.distance_fields import reserve_shared_oracles
 from rllib_abmapper.env.grid_world import GridWorld
 
 #: The env_config key of the spec.
@@ -61,8 +62,10 @@ SAMPLED_FIELDS = (
     "start_placement",
     "centre_fraction",
 )
-#: Distinct drawn settings whose worlds one env keeps (each holds its per-agent arrays; the
-#: distance tables are shared per map).
+#: Distinct drawn settings whose worlds one env keeps: each holds its per-agent arrays and
+#: takes about 1.5 ms to build once its map's distance tables exist (measured on crowded I
+#: maps); the tables, 40-75 ms a map, are shared per map by the process
+#: (`distance_fields.reserve_shared_oracles`, up to 64 maps).
 CACHE_SIZE = 32
 #: Distinct maps the pre-training check builds at most; wider specs are checked on a seeded
 #: sample of this many (plus the first), each with the largest team and obstacle count.
@@ -172,6 +175,8 @@ class EpisodeSampler:
         self.max_agents = (
             int(choices["num_agents"].largest()) if "num_agents" in choices else base_cfg.num_agents
         )
+        maps = int(np.prod([choices[n].size for n in MAP_FIELDS if n in choices]))
+        reserve_shared_oracles(maps)
         seed = base_cfg.seed
         self.rng = np.random.default_rng(None if seed is None else [seed, _STREAM])
         self._worlds: OrderedDict[tuple[tuple[str, Any], ...], GridWorld] = OrderedDict()

@@ -1,0 +1,108 @@
+"""Env agent-steps per second of `TeamMAPFEnv` with team sizes drawn per episode vs a fixed size.
+
+    python benchmarks/sampled_sizes.py [--repeats 7] [--seconds 3] [--low 20 --high 50]
+
+Side by side in one process, repeats interleaved (fixed, sampled, fixed, ...) so load changes hit
+both alike: crowded I (25 x 31 warehouse, 30 obstacles) with `num_agents` fixed at the mean of
+the range, and with `episode_sampling: {num_agents: {range: [low, high]}}` (the team padded to
+`high` rows). One agent-step is one real robot of one env step (padding rows not counted),
+observations, padding and random actions included: what an EnvRunner pays. A second pair draws
+the family (warehouse, maze, rooms) and map seed 0-9 in both envs, sizes only in the second. Prints medians, the ratio to the
+fixed size, the cost of building one world per family (on a new map: distance tables built;
+on a known map: shared), and the load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from rllib_abmapper.env.grid_world import GridWorld
+from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
+from rllib_abmapper.team_form import TEAM_ID
+
+
+def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> float:
+    """Real agent-steps per second over whole episodes for about `seconds`."""
+    steps = 0
+    start = time.perf_counter()
+    size, actions = env.team_size, env.world.num_actions
+    while time.perf_counter() - start < seconds:
+        env.reset(seed=int(rng.integers(1 << 31)))
+        over = False
+        while not over:
+            out = env.step({TEAM_ID: rng.integers(0, actions, size)})
+            over = out[2]["__all__"] or out[3]["__all__"]
+            steps += env.world.num_agents
+    return steps / (time.perf_counter() - start)
+
+
+def build_ms(config: dict, seeds: range) -> float:
+    """Median milliseconds to build one world (distance tables included) over `seeds`."""
+    times = []
+    for seed in seeds:
+        start = time.perf_counter()
+        GridWorld({**config, "map_seed": seed})
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def main() -> None:
+    """Runs the benchmark and prints the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--low", type=int, default=20)
+    parser.add_argument("--high", type=int, default=50)
+    args = parser.parse_args()
+    mean = (args.low + args.high) // 2
+    base = {"scenario": "crowded_1", "seed": 0}
+    sizes = {"num_agents": {"range": [args.low, args.high]}}
+    maps = {"map_generator": ["warehouse", "maze", "rooms"], "map_seed": {"range": [0, 9]}}
+    # Pairs: (reference, sampled sizes); the second pair draws the map too, in both envs.
+    pairs = {
+        "warehouse map seed 0": ({**base, "num_agents": mean}, {**base, "episode_sampling": sizes}),
+        "3 families x 10 seeds": (
+            {**base, "num_agents": mean, "episode_sampling": maps},
+            {**base, "episode_sampling": {**sizes, **maps}},
+        ),
+    }
+    envs = {}
+    for label, (fixed_cfg, sampled_cfg) in pairs.items():
+        envs[f"{label}: {mean} agents"] = TeamMAPFEnv(fixed_cfg)
+        envs[f"{label}: {args.low}-{args.high}"] = TeamMAPFEnv(sampled_cfg)
+    print(f"{os.cpu_count()} cores; load average before: {load()}")
+    rng = np.random.default_rng(0)
+    for env in envs.values():
+        measure(env, 0.5, rng)  # warm-up: caches, the sampled envs' worlds
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(args.repeats):
+        for name, env in envs.items():
+            rates[name].append(measure(env, args.seconds, rng))
+    print(f"{'env':<36}{'median agent-steps/s':>22}{'range':>22}{'vs fixed':>10}")
+    names = list(rates)
+    for i, name in enumerate(names):
+        med, r = statistics.median(rates[name]), rates[name]
+        fixed = statistics.median(rates[names[i - i % 2]])  # the pair's fixed-size env
+        spread = f"{min(r):,.0f} - {max(r):,.0f}"
+        print(f"{name:<36}{med:>22,.0f}{spread:>22}{med / fixed:>10.3f}")
+    print(f"one world built, {args.high} agents, median over 10 map seeds (ms):")
+    print(f"  {'family':<10}{'new map':>10}{'known map':>11}")
+    for family in ("warehouse", "maze", "rooms"):
+        cfg = {**base, "num_agents": args.high, "map_generator": family}
+        new = build_ms(cfg, range(1000, 1010))  # seeds no env above drew: tables built
+        known = build_ms({**cfg, "num_agents": args.low}, range(1000, 1010))  # tables shared
+        print(f"  {family:<10}{new:>10.1f}{known:>11.1f}")
+    print(f"load average after: {load()}")
+
+
+if __name__ == "__main__":
+    main()
