@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from rllib_abmapper.env.episode_sampling import check_episode_sampling
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 from rllib_abmapper.team_form import TEAM_ID
@@ -77,6 +78,9 @@ def main() -> None:
     }
     envs = {}
     for label, (fixed_cfg, sampled_cfg) in pairs.items():
+        # Steady state of a training run: every drawn map's distance tables exist (built once a
+        # process, 40-75 ms a map, the last table).
+        check_episode_sampling(sampled_cfg)
         envs[f"{label}: {mean} agents"] = TeamMAPFEnv(fixed_cfg)
         envs[f"{label}: {args.low}-{args.high}"] = TeamMAPFEnv(sampled_cfg)
     print(f"{os.cpu_count()} cores; load average before: {load()}")

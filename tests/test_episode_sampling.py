@@ -16,7 +16,11 @@ from rllib_abmapper.team_form import AGENT_DONES, AGENT_REWARDS, ALIVE, POSITION
 from rllib_abmapper.tuned_yaml import load_experiments, parse_experiments
 
 ROOT = Path(__file__).resolve().parents[1]
-SAMPLING = {"num_agents": [2, 4], "map_seed": {"range": [0, 3]}, "map_generator": ["warehouse", "rooms"]}
+SAMPLING = {
+    "num_agents": [2, 4],
+    "map_seed": {"range": [0, 3]},
+    "map_generator": ["warehouse", "rooms"],
+}
 
 
 def team_env(seed=7, sampling=None, **extra):
@@ -84,7 +88,7 @@ def test_padding_rows_never_move_never_earn_and_their_actions_are_ignored():
     rng_a, rng_b = np.random.default_rng(1), np.random.default_rng(1)
     a, b = team_env(11), team_env(11)
     for _ in range(6):
-        for (oa, ra, ia), (ob, rb, ib) in zip(
+        for (oa, ra, ia), (ob, rb, _) in zip(
             play(a, rng_a, pad_actions=0), play(b, rng_b, pad_actions=5), strict=True
         ):
             n = a.world.num_agents
@@ -133,14 +137,22 @@ def test_the_per_agent_env_refuses_sampling_in_one_line():
 
 def test_the_train_check_builds_every_drawn_map_before_ray():
     spec = {"num_agents": [2, 90], "map_seed": [0, 1]}  # 90 agents do not fit on 9 x 9
-    exp = {"e": {"run": "ABMapper", "env": "abmapper_team", "config": {"env_config": {
-        "scenario": "tiny", "episode_sampling": spec}}}}
+    exp = {
+        "e": {
+            "run": "ABMapper",
+            "env": "abmapper_team",
+            "config": {"env_config": {"scenario": "tiny", "episode_sampling": spec}},
+        }
+    }
     with pytest.raises(ConfigError) as info:
         parse_experiments(exp, "t.yaml")
     msg = str(info.value)
     assert "env_config.episode_sampling: the drawn setting" in msg and "num_agents=90" in msg
     assert "allowed: num_agents <=" in msg
-    exp["e"]["config"]["env_config"]["episode_sampling"] = {"map_seed": {"range": [0, 3]}, "bogus": [1]}
+    exp["e"]["config"]["env_config"]["episode_sampling"] = {
+        "map_seed": {"range": [0, 3]},
+        "bogus": [1],
+    }
     with pytest.raises(ConfigError, match=r"episode_sampling\.bogus: not a field"):
         parse_experiments(exp, "t.yaml")
 
@@ -189,5 +201,9 @@ def test_any_spec_either_fails_in_one_line_or_plays_padded_episodes(spec, seed):
         assert n <= env.team_size
     if "num_agents" in spec:
         choice = spec["num_agents"]
-        allowed = choice if isinstance(choice, list) else range(choice["range"][0], choice["range"][1] + 1)
+        allowed = (
+            choice
+            if isinstance(choice, list)
+            else range(choice["range"][0], choice["range"][1] + 1)
+        )
         assert n in allowed

@@ -128,9 +128,17 @@ def _parse_choice(name: str, spec: Any) -> _Choice:
                 f"{where}.range: {name} is not an integer setting; give a list of values"
             )
         return _Choice(None, lo, hi)
-    raise ConfigError(
-        f"{where}: expected a list of values or {{range: [low, high]}}; got {spec!r}"
-    )
+    raise ConfigError(f"{where}: expected a list of values or {{range: [low, high]}}; got {spec!r}")
+
+
+def _refused(base: Mapping[str, Any], name: str, values: list[Any]) -> tuple[Any, str] | None:
+    """The first of `values` the field `name` refuses over `base`, and why; None if none."""
+    for value in values:
+        try:
+            make_env_config({**base, name: value})
+        except ConfigError as err:  # noqa: PERF203 -- a refusal ends the loop
+            return value, str(err).removeprefix("invalid environment config: ")
+    return None
 
 
 class EpisodeSampler:
@@ -163,12 +171,10 @@ class EpisodeSampler:
                 )
             choice = _parse_choice(name, spec[name])
             values = choice.all_values() if choice.values is not None else [choice.lo, choice.hi]
-            for value in values:  # every range constraint of these fields is monotone: ends do
-                try:
-                    make_env_config({**self.base, name: value})
-                except ConfigError as err:
-                    detail = str(err).removeprefix("invalid environment config: ")
-                    raise ConfigError(f"{_where(name)}: value {value!r} refused: {detail}") from None
+            # Every range constraint of these fields is monotone: checking the ends does.
+            refused = _refused(self.base, name, values)
+            if refused is not None:
+                raise ConfigError(f"{_where(name)}: value {refused[0]!r} refused: {refused[1]}")
             choices[name] = choice
         self.choices = choices
         #: The padded team size: the largest team any episode draws.
@@ -217,8 +223,11 @@ class EpisodeSampler:
         return self.world(setting), episode_seed, setting
 
     def check_settings(self) -> list[dict[str, Any]]:
-        """The settings a pre-training check builds: each distinct map (at most `CHECK_LIMIT`),
-        with the largest team and obstacle count, the other fields at their first value."""
+        """The settings a pre-training check builds, one per distinct map.
+
+        Each distinct map (a seeded sample of `CHECK_LIMIT` when there are more) with the largest
+        team and obstacle count, the other fields at their first value.
+        """
         fixed = self.largest_setting()
         map_names = [n for n in MAP_FIELDS if n in self.choices]
         sizes = [self.choices[n].size for n in map_names]

@@ -422,10 +422,9 @@ def resolve_map_files(value: Any, base_dir: str) -> Any:
 
 
 def _check_env_config(env_config: Any, where: str, errors: list[str]) -> None:
-    """Builds one world per candidate env config (every grid-search and choice value), and
-    one per map its `episode_sampling` can draw.
+    """Builds one world per candidate env config and per map its `episode_sampling` can draw.
 
-    So a missing or malformed map, more agents than free cells or unreachable fixed tasks fail
+    Candidates: every grid-search and choice value. So a missing or malformed map, more agents than free cells or unreachable fixed tasks fail
     here, before Ray starts, and not in a trial.
     """
     from rllib_abmapper.env.episode_sampling import check_episode_sampling
