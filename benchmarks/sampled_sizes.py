@@ -27,9 +27,9 @@ from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 from rllib_abmapper.team_form import TEAM_ID
 
 
-def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> float:
-    """Real agent-steps per second over whole episodes for about `seconds`."""
-    steps = 0
+def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> tuple[float, float]:
+    """`(real agent-steps, env steps)` per second over whole episodes for about `seconds`."""
+    steps = env_steps = 0
     start = time.perf_counter()
     size, actions = env.team_size, env.world.num_actions
     while time.perf_counter() - start < seconds:
@@ -39,7 +39,9 @@ def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> float
             out = env.step({TEAM_ID: rng.integers(0, actions, size)})
             over = out[2]["__all__"] or out[3]["__all__"]
             steps += env.world.num_agents
-    return steps / (time.perf_counter() - start)
+            env_steps += 1
+    elapsed = time.perf_counter() - start
+    return steps / elapsed, env_steps / elapsed
 
 
 def build_ms(config: dict, seeds: range) -> float:
@@ -87,17 +89,30 @@ def main() -> None:
     rng = np.random.default_rng(0)
     for env in envs.values():
         measure(env, 0.5, rng)  # warm-up: caches, the sampled envs' worlds
-    rates: dict[str, list[float]] = {name: [] for name in envs}
+    rates: dict[str, list[tuple[float, float]]] = {name: [] for name in envs}
     for _ in range(args.repeats):
         for name, env in envs.items():
             rates[name].append(measure(env, args.seconds, rng))
-    print(f"{'env':<36}{'median agent-steps/s':>22}{'range':>22}{'vs fixed':>10}")
+    # Agent-steps per env step: the step-weighted mean team size (a sampled run's differs from
+    # the mean of the range where episode lengths differ by size).
+    print(
+        f"{'env':<34}{'agent-steps/s':>14}{'range':>18}{'vs fixed':>9}"
+        f"{'env steps/s':>12}{'vs fixed':>9}{'agents/step':>12}"
+    )
     names = list(rates)
     for i, name in enumerate(names):
-        med, r = statistics.median(rates[name]), rates[name]
-        fixed = statistics.median(rates[names[i - i % 2]])  # the pair's fixed-size env
-        spread = f"{min(r):,.0f} - {max(r):,.0f}"
-        print(f"{name:<36}{med:>22,.0f}{spread:>22}{med / fixed:>10.3f}")
+        agents = [a for a, _ in rates[name]]
+        med, med_env = statistics.median(agents), statistics.median(e for _, e in rates[name])
+        ref = rates[names[i - i % 2]]  # the pair's fixed-size env
+        fixed, fixed_env = (
+            statistics.median(a for a, _ in ref),
+            statistics.median(e for _, e in ref),
+        )
+        spread = f"{min(agents):,.0f} - {max(agents):,.0f}"
+        print(
+            f"{name:<34}{med:>14,.0f}{spread:>18}{med / fixed:>9.3f}"
+            f"{med_env:>12,.0f}{med_env / fixed_env:>9.3f}{med / med_env:>12.1f}"
+        )
     print(f"one world built, {args.high} agents, median over 10 map seeds (ms):")
     print(f"  {'family':<10}{'new map':>10}{'known map':>11}")
     for family in ("warehouse", "maze", "rooms"):
