@@ -1,3 +1,5 @@
+# Expect: not measured beyond 2 iterations (2,048 env steps: success 0.086, docs/results.md);
+# the full run (122,880 env steps) and its per-family held-out evaluation are still to do.
 # One policy over three map families, ten map seeds each, and team sizes 20-50 (issue 17): every
 # episode draws its team size, obstacle count, family and map seed (env_config.episode_sampling,
 # docs/reference.md); the team is padded to 50 rows and the alive mask leaves the padding out.
