@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from rllib_abmapper.env.config import ConfigError
@@ -166,9 +166,12 @@ def test_the_mixed_families_yaml_parses_and_its_check_passes():
 
 
 generator_lists = st.lists(st.sampled_from(["warehouse", "random", "empty", "maze", "rooms"]))
+# Mostly well-formed specs, as users write them, and some that are not.
 sizes = st.one_of(
+    st.lists(st.integers(1, 6), min_size=1, max_size=3),
+    st.builds(lambda lo, span: {"range": [lo, lo + span]}, st.integers(0, 4), st.integers(0, 3)),
     st.lists(st.integers(-1, 6), max_size=3),
-    st.fixed_dictionaries({"range": st.lists(st.integers(-1, 6), min_size=1, max_size=3)}),
+    st.fixed_dictionaries({"range": st.lists(st.integers(-1, 6), max_size=3)}),
 )
 
 
@@ -192,7 +195,9 @@ def test_any_spec_either_fails_in_one_line_or_plays_padded_episodes(spec, seed):
         env = TeamMAPFEnv(config)
     except ConfigError as err:
         assert "\n" not in str(err) and "env_config.episode_sampling" in str(err)
+        event("refused in one line")
         return
+    event("plays")
     for _ in range(3):  # once the check passes, every drawn episode plays
         obs, info = env.reset()
         n = env.world.num_agents
