@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -212,3 +213,30 @@ def test_any_spec_either_fails_in_one_line_or_plays_padded_episodes(spec, seed):
             else range(choice["range"][0], choice["range"][1] + 1)
         )
         assert n in allowed
+
+
+def test_map_file_lists_are_read_from_the_yaml_folder_and_each_file_is_checked(tmp_path):
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "a.txt").write_text("......\n.#..#.\n......\n......\n")
+    (tmp_path / "maps" / "b.txt").write_text("......\n......\n..##..\n......\n")
+    spec = {"map_file": ["maps/a.txt", "maps/b.txt"], "num_agents": [1, 3]}
+    exp = {
+        "e": {
+            "run": "ABMapper",
+            "env": "abmapper_team",
+            "config": {"env_config": {"scenario": "tiny", "episode_sampling": spec}},
+        }
+    }
+    (yaml_path := tmp_path / "t.yaml").write_text(json.dumps(exp))
+    (loaded,) = load_experiments(yaml_path)
+    files = loaded.config["env_config"]["episode_sampling"]["map_file"]
+    assert files == [str(tmp_path / "maps" / "a.txt"), str(tmp_path / "maps" / "b.txt")]
+    env = TeamMAPFEnv({**loaded.config["env_config"], "seed": 0})
+    names = {env.reset()[0] and env.world.grid_map.name for _ in range(10)}
+    assert len(names) == 2  # both files are played
+    spec["map_file"].append("maps/missing.txt")
+    (tmp_path / "t.yaml").write_text(json.dumps(exp))
+    with pytest.raises(
+        ConfigError, match=r"map_file='.*missing\.txt'.* fails: env_config\.map_file"
+    ):
+        load_experiments(yaml_path)
