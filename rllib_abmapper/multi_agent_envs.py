@@ -156,7 +156,8 @@ class TeamMAPFEnv(_MAPFEnvBase):
         self.team_size = n
         # A padding row's vector: the point of the vector space nearest 0.
         self._pad_vector = np.clip(0.0, obs.vector_low, obs.vector_high).astype(np.float32)
-        self._pad_rows: dict[str, np.ndarray] = {}
+        # Padding rows per episode team size: ([(obs key, rows)], [(info key, rows)]).
+        self._pad_rows: dict[int, tuple[list[tuple[str, np.ndarray]], ...]] = {}
         space = team_observation_space(
             n, c, v, obs.vector_low, obs.vector_high, position_bounds=(0.0, extent)
         )
@@ -254,22 +255,23 @@ class TeamMAPFEnv(_MAPFEnvBase):
         info[NUM_AGENTS] = n
         if n == size:
             return obs, info
-        rows = self._pad_rows
-        if self.world.t == 0:
-            rows.clear()  # a new episode: its own count of padding rows
-        for part in (obs, info):
-            for key, value in part.items():
-                if not isinstance(value, np.ndarray):
-                    continue
-                pad = rows.get(key)
-                if pad is None:
-                    # Padding: a zero view, the nearest-0 vector, position (0, 0), alive 0,
-                    # reward 0, done; made once an episode, not every step (measured: 15% of
-                    # a step when rebuilt each time).
-                    fill = {VECTOR: self._pad_vector, AGENT_DONES: True}.get(key, 0)
-                    pad = rows[key] = np.empty((size - n, *value.shape[1:]), value.dtype)
-                    pad[...] = fill
-                part[key] = np.concatenate([value, pad])
+        pads = self._pad_rows.get(n)
+        if pads is None:
+            # Padding: a zero view, the nearest-0 vector, position (0, 0), alive 0, reward 0,
+            # done; made once per team size, not every step (measured: 15% of a step when
+            # rebuilt each time). Every obs and info of an env has the same array keys.
+            fills = {VECTOR: self._pad_vector, AGENT_DONES: True}
+            pads = self._pad_rows[n] = tuple(
+                [
+                    (key, np.full((size - n, *v.shape[1:]), fills.get(key, 0), v.dtype))
+                    for key, v in part.items()
+                    if isinstance(v, np.ndarray)
+                ]
+                for part in (obs, info)
+            )
+        for part, part_pads in zip((obs, info), pads, strict=True):
+            for key, pad in part_pads:
+                part[key] = np.concatenate((part[key], pad))
         return obs, info
 
     def _add_expert_actions(self, info: dict[str, Any]) -> None:
