@@ -13,8 +13,12 @@ Environment settings beyond the scenario go in `--set key=value` (values parsed 
 `--set num_agents=20 --set rewards={scale: 0.1}` work). Every setting is validated before the
 first episode, and an error names the field and what is allowed.
 
-Longer than 500 lines on purpose: one argparse tree for every command, each command's body a short
-function beside its parser; the work itself lives in the modules they call.
+Longer than 700 lines on purpose: it is one concept, the argparse tree of seven commands, each
+command's parser beside its short body (argument checks, then one call into the module that does
+the work: `tuned_yaml.run`, `evaluation`, `comparison`, `export`, `hindsight`). Splitting it per
+command would split the shared pieces (`--set` parsing, the policy flags, `--json` streaming)
+across modules that each import the others; the range and output checks already live in
+`cli_checks`.
 """
 
 from __future__ import annotations
