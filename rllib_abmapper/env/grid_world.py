@@ -244,11 +244,7 @@ class GridWorld:
         )
         self.forecast = None
         if cfg.forecast_steps:
-            model = (
-                MotionModel.shipped(cfg.connectivity)
-                if cfg.forecast_model == "fit"
-                else MotionModel.heading(cfg.connectivity)
-            )
+            model = MotionModel.named(cfg.forecast_model, cfg.connectivity)
             self.forecast = ObstacleForecast(gm, self._neighbours, model, cfg.forecast_steps)
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)

@@ -111,6 +111,15 @@ class MotionModel:
             raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
         return cls.load(Path(__file__).with_name("motion_models") / f"obstacles_{connectivity}.npz")
 
+    @classmethod
+    def named(cls, name: str, connectivity: int = 8) -> MotionModel:
+        """The model an option names: `fit` (`shipped`) or `heading`."""
+        if name == "fit":
+            return cls.shipped(connectivity)
+        if name == "heading":
+            return cls.heading(connectivity)
+        raise ValueError(f"a motion model is 'fit' or 'heading', got {name!r}")
+
     def save(self, path: str | Path) -> None:
         """Writes the table as `.npz` (plain arrays: loading runs no code)."""
         np.savez_compressed(path, probs=self.probs, name=np.array(self.name))

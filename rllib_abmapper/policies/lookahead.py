@@ -121,12 +121,7 @@ class LookaheadPolicy(LRAStarPolicy):
     def _forecast(self, world: GridWorld) -> ObstacleForecast:
         key = id(world.grid_map)
         if key not in self._forecasts:
-            connectivity = 4 if world.num_actions == 5 else 8
-            model = (
-                MotionModel.shipped(connectivity)
-                if self.model == "fit"
-                else MotionModel.heading(connectivity)
-            )
+            model = MotionModel.named(self.model, 4 if world.num_actions == 5 else 8)
             self._forecasts = {
                 key: ObstacleForecast(world.grid_map, world.neighbours, model, self.horizon)
             }
