@@ -1,6 +1,6 @@
 """Env agent-steps per second of `TeamMAPFEnv` with team sizes drawn per episode vs a fixed size.
 
-    python benchmarks/sampled_sizes.py [--repeats 7] [--seconds 3] [--low 20 --high 50]
+    python benchmarks/sampled_sizes.py [--repeats 7] [--seconds 3] [--low 20 --high 50] [--clock cpu]
 
 Side by side in one process, repeats interleaved (fixed, sampled, fixed, ...) so load changes hit
 both alike: crowded I (25 x 31 warehouse, 30 obstacles) with `num_agents` fixed at the mean of
@@ -9,7 +9,8 @@ the range, and with `episode_sampling: {num_agents: {range: [low, high]}}` (the 
 observations, padding and random actions included: what an EnvRunner pays. A second pair draws
 the family (warehouse, maze, rooms) and map seed 0-9 in both envs, sizes only in the second. Prints medians, the ratio to the
 fixed size, the cost of building one world per family (on a new map: distance tables built;
-on a known map: shared), and the load.
+on a known map: shared), and the load. `--clock cpu` (the default) times this process's CPU
+seconds, which other processes on a busy machine disturb far less than the wall clock (`wall`).
 """
 
 from __future__ import annotations
@@ -26,13 +27,17 @@ from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 from rllib_abmapper.team_form import TEAM_ID
 
+#: The clock of every figure: this process's CPU time, or the wall clock (`--clock`).
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = CLOCKS["cpu"]
+
 
 def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> tuple[float, float]:
     """`(real agent-steps, env steps)` per second over whole episodes for about `seconds`."""
     steps = env_steps = 0
-    start = time.perf_counter()
+    start = clock()
     size, actions = env.team_size, env.world.num_actions
-    while time.perf_counter() - start < seconds:
+    while clock() - start < seconds:
         env.reset(seed=int(rng.integers(1 << 31)))
         over = False
         while not over:
@@ -40,7 +45,7 @@ def measure(env: TeamMAPFEnv, seconds: float, rng: np.random.Generator) -> tuple
             over = out[2]["__all__"] or out[3]["__all__"]
             steps += env.world.num_agents
             env_steps += 1
-    elapsed = time.perf_counter() - start
+    elapsed = clock() - start
     return steps / elapsed, env_steps / elapsed
 
 
@@ -48,9 +53,9 @@ def build_ms(config: dict, seeds: range) -> float:
     """Median milliseconds to build one world (distance tables included) over `seeds`."""
     times = []
     for seed in seeds:
-        start = time.perf_counter()
+        start = clock()
         GridWorld({**config, "map_seed": seed})
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return statistics.median(times) * 1e3
 
 
@@ -65,7 +70,10 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0)
     parser.add_argument("--low", type=int, default=20)
     parser.add_argument("--high", type=int, default=50)
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu")
     args = parser.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
     mean = (args.low + args.high) // 2
     base = {"scenario": "crowded_1", "seed": 0}
     sizes = {"num_agents": {"range": [args.low, args.high]}}
@@ -85,7 +93,7 @@ def main() -> None:
         check_episode_sampling(sampled_cfg)
         envs[f"{label}: {mean} agents"] = TeamMAPFEnv(fixed_cfg)
         envs[f"{label}: {args.low}-{args.high}"] = TeamMAPFEnv(sampled_cfg)
-    print(f"{os.cpu_count()} cores; load average before: {load()}")
+    print(f"{os.cpu_count()} cores; {args.clock} clock; load average before: {load()}")
     rng = np.random.default_rng(0)
     for env in envs.values():
         measure(env, 0.5, rng)  # warm-up: caches, the sampled envs' worlds

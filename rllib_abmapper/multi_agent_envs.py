@@ -127,7 +127,9 @@ class TeamMAPFEnv(_MAPFEnvBase):
     With `episode_sampling` (`env/episode_sampling.py`) each reset draws the episode's settings
     (team size, obstacles, map) from a generator seeded by `seed`; every array above has the
     largest drawn team size `N` rows, rows past the episode's `num_agents` (also in every info)
-    are padding: `alive` 0, `agent_rewards` 0, `agent_dones` True, their actions ignored.
+    are padding: `alive` 0, `agent_rewards` 0, `agent_dones` True, their actions ignored. The
+    drawn worlds' observers write the padded grid and vector themselves (so `world.last_observation`
+    has the `N` rows too).
 
     Args:
         config: an `env_config` dict (RLlib passes an `EnvContext`), merged over its scenario.
@@ -154,8 +156,10 @@ class TeamMAPFEnv(_MAPFEnvBase):
             n, extent = self._sampler.max_agents, float(MAX_MAP_SIDE)
         #: Rows of every observation and info array (the padded team size).
         self.team_size = n
-        # A padding row's vector: the point of the vector space nearest 0.
+        # A padding row's vector: the point of the vector space nearest 0 (the observer pads
+        # with 0, so it is written only where 0 lies outside the bounds).
         self._pad_vector = np.clip(0.0, obs.vector_low, obs.vector_high).astype(np.float32)
+        self._pad_vector_nonzero = bool(self._pad_vector.any())
         # Padding rows per episode team size: ([(obs key, rows)], [(info key, rows)]).
         self._pad_rows: dict[int, tuple[list[tuple[str, np.ndarray]], ...]] = {}
         space = team_observation_space(
@@ -195,6 +199,8 @@ class TeamMAPFEnv(_MAPFEnvBase):
                 )
             # Every draw, the world's episode included, follows the sampler's generator.
             self.world, world_seed, _ = self._sampler.next_episode(seed)
+            # The world's observer writes the padded grid and vector arrays itself.
+            self.world.observer.rows = self.team_size
         grid, vector = self.world.reset(seed=world_seed, options=options)
         if self._expert is not None and world_seed is not None:
             # The same seed gives the same labels too, not only the same episode.
@@ -257,18 +263,21 @@ class TeamMAPFEnv(_MAPFEnvBase):
             return obs, info
         pads = self._pad_rows.get(n)
         if pads is None:
-            # Padding: a zero view, the nearest-0 vector, position (0, 0), alive 0, reward 0,
-            # done; made once per team size, not every step (measured: 15% of a step when
-            # rebuilt each time). Every obs and info of an env has the same array keys.
-            fills = {VECTOR: self._pad_vector, AGENT_DONES: True}
+            # Padding: position (0, 0), alive 0, reward 0, done; made once per team size, not
+            # every step (measured: 15% of a step when rebuilt each time). The grid and vector
+            # come padded from the observer (`ObservationBuilder.rows`): copying the grid onto
+            # its padding cost 6% of a step. Every obs and info of an env has the same keys.
+            fills = {AGENT_DONES: True}
             pads = self._pad_rows[n] = tuple(
                 [
                     (key, np.full((size - n, *v.shape[1:]), fills.get(key, 0), v.dtype))
                     for key, v in part.items()
-                    if isinstance(v, np.ndarray)
+                    if isinstance(v, np.ndarray) and len(v) == n
                 ]
                 for part in (obs, info)
             )
+        if self._pad_vector_nonzero:
+            obs[VECTOR][n:] = self._pad_vector
         for part, part_pads in zip((obs, info), pads, strict=True):
             for key, pad in part_pads:
                 part[key] = np.concatenate((part[key], pad))

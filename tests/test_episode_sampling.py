@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.episode_sampling import CACHE_SIZE, EpisodeSampler, check_episode_sampling
+from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.multi_agent_envs import PerAgentMAPFEnv, TeamMAPFEnv
 from rllib_abmapper.team_form import AGENT_DONES, AGENT_REWARDS, ALIVE, POSITIONS, TEAM_ID
 from rllib_abmapper.tuned_yaml import load_experiments, parse_experiments
@@ -240,3 +241,18 @@ def test_map_file_lists_are_read_from_the_yaml_folder_and_each_file_is_checked(t
         ConfigError, match=r"map_file='.*missing\.txt'.* fails: env_config\.map_file"
     ):
         load_experiments(yaml_path)
+
+
+
+def test_the_observer_pads_its_rows_with_zeros_and_leaves_the_agents_rows_alone():
+    cfg = {"scenario": "crowded_1", "num_agents": 12, "seed": 4}
+    plain, padded = GridWorld(cfg), GridWorld(cfg)
+    padded.observer.rows = 20  # what TeamMAPFEnv sets on a drawn world of a 20-row team
+    views = [plain.reset(seed=9), padded.reset(seed=9)]
+    for step in range(6):
+        (grid, vector), (pgrid, pvector) = views
+        assert pgrid.shape == (20, *grid.shape[1:]) and pvector.shape == (20, vector.shape[1])
+        assert np.array_equal(pgrid[:12], grid) and np.array_equal(pvector[:12], vector)
+        assert not pgrid[12:].any() and not pvector[12:].any()
+        outs = [w.step(np.full(12, step % 9)) for w in (plain, padded)]
+        views = [(out.grid, out.vector) for out in outs]

@@ -491,6 +491,35 @@ def generate_map(
             f"unknown map_generator {generator!r}; allowed: {', '.join(MAP_GENERATORS)}"
         )
     _check_args(height, width, obstacle_density, seed)
+    key = (generator, height, width, obstacle_density, seed)
+    key += (loop_fraction, room_size, doors_per_wall)
+    grid_map = _GENERATED.get(key)
+    if grid_map is None:
+        if len(_GENERATED) >= _GENERATED_MAX:
+            _GENERATED.pop(next(iter(_GENERATED)))
+        grid_map = _GENERATED[key] = _generate(*key)
+    return grid_map
+
+
+# Maps generated in this process, oldest first: a map is a function of its arguments and a
+# `GridMap` is immutable, so worlds on the same map (episode_sampling draws a map for each of many
+# team sizes; evaluation runs a batch of worlds) share one, with its cached move tables, instead of
+# each generating it again (0.4 of the 1.0 ms a world takes to build on a known crowded I map).
+_GENERATED: dict[tuple, GridMap] = {}
+_GENERATED_MAX = 64
+
+
+def _generate(
+    generator: str,
+    height: int,
+    width: int,
+    obstacle_density: float,
+    seed: int,
+    loop_fraction: float,
+    room_size: int,
+    doors_per_wall: int,
+) -> GridMap:
+    """`generate_map` without the memo (arguments checked)."""
     if generator == "warehouse":
         return warehouse_map(height, width, obstacle_density, seed)
     if generator == "random":

@@ -92,6 +92,10 @@ class ObservationBuilder:
         self.num_channels = DEFAULT_NUM_CHANNELS if encoding == "default" else 3
         self.forecast_channel = forecast_channel
         self.num_channels += int(forecast_channel)
+        #: Rows of the arrays `build` returns; None: one per agent. A team env that pads its team
+        #: to a fixed size sets it: rows past the agents' are padding (zero window, zero vector),
+        #: written here once rather than copied onto after the build.
+        self.rows: int | None = None
         self.vector_size = 5 if encoding == "default" else 3
         #: Bounds of each vector entry, for observation spaces.
         if encoding == "default":
@@ -193,7 +197,7 @@ class ObservationBuilder:
             self._flat[cell0 + FORECAST_CHANNEL] = forecast
 
         rows, cols = self._rows[here], self._cols[here]
-        grid = self._windows[rows, cols]  # (N, C, V, V), a copy
+        grid = self._window_rows(rows, cols)  # (N, C, V, V) (`self.rows` rows), a copy
         idx = np.arange(n)
         self._remove_own_trail(grid, agent_hist, active, obstacle_hist, idx, lags)
         if ref:
@@ -213,7 +217,8 @@ class ObservationBuilder:
         drow = (prow[:, ahead] - r).astype(np.float32)
         dcol = (pcol[:, ahead] - r).astype(np.float32)
 
-        vector = np.empty((n, self.vector_size), dtype=np.float32)
+        padded = np.zeros((grid.shape[0], self.vector_size), dtype=np.float32)
+        vector = padded[:n]  # the agents' rows; padding rows stay 0
         if ref:
             vector[:, 0] = dcol / 20.0
             vector[:, 1] = drow / 20.0
@@ -226,7 +231,19 @@ class ObservationBuilder:
             vector[:, 4] = time_left
         if self.waiting_entry:
             vector[:, -1] = np.minimum(waiting, WAIT_SCALE) / WAIT_SCALE
-        return grid, vector
+        return grid, padded
+
+    def _window_rows(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """`(N, C, V, V)` windows centred on `(N,)` cells, or `(self.rows, C, V, V)` padded."""
+        n, total = rows.size, self.rows
+        if total is None or total == n:
+            return self._windows[rows, cols]
+        # One gather into the padded array: padding rows read window (0, 0), then are cleared.
+        index = np.zeros((2, total), dtype=np.int64)
+        index[0, :n], index[1, :n] = rows, cols
+        grid = self._windows[index[0], index[1]]
+        grid[n:] = 0.0
+        return grid
 
     def _remove_own_trail(
         self,
