@@ -243,7 +243,6 @@ def test_map_file_lists_are_read_from_the_yaml_folder_and_each_file_is_checked(t
         load_experiments(yaml_path)
 
 
-
 def test_the_observer_pads_its_rows_with_zeros_and_leaves_the_agents_rows_alone():
     cfg = {"scenario": "crowded_1", "num_agents": 12, "seed": 4}
     plain, padded = GridWorld(cfg), GridWorld(cfg)
