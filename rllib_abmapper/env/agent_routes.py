@@ -55,7 +55,7 @@ class AgentRoutes:
         """Starts an episode with `(N,)` flat goal cells (no agent finished yet)."""
         oracle = self.oracle
         self.goals = goals
-        self.slots = oracle.slots(goals)
+        self.slots = oracle.slots(goals, holder=self)
         self._rows = np.arange(goals.size)
         self.replans = 0
         if self.mode == "static":
@@ -79,10 +79,12 @@ class AgentRoutes:
         """
         self.goals = self.goals.copy()
         self.goals[agents] = goals
-        # Slots of every agent, not only of `agents`: on a map too large for the cache, new
-        # goals may recycle rows and move the others' (`DistanceOracle.slots`).
-        self.slots = self.oracle.slots(self.goals)
+        # Slots of every agent, not only of `agents`: the call pins the rows this world's agents
+        # read, on a map too large for the cache to keep every goal's (`DistanceOracle.slots`).
+        self.slots = self.oracle.slots(self.goals, holder=self)
         if self.mode == "static":
+            # The oracle's tables may have grown (new arrays) for the new goals.
+            self.dist, self.next = self.oracle.dist, self.oracle.next
             self._index = self.slots
             return
         self.dist[agents] = self.oracle.dist[self.slots[agents]]

@@ -8,6 +8,8 @@ One breadth-first search per goal (`scipy.sparse.csgraph`) replaces an A* per un
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
@@ -30,7 +32,8 @@ class DistanceOracle:
         diagonal_corners: `cut` or `forbid`: whether a diagonal may pass a static corner
             (`grid_map` module docstring); `forbid` lengthens paths around obstacle corners.
         max_cache_bytes: memory bound of the cache (the tables of every free cell fit for maps up
-            to about 100 x 100; beyond, rows not in use are forgotten when the cache is full).
+            to about 100 x 100; beyond, rows not in use are forgotten when the cache is full, and
+            the cache grows past the bound only when the rows in use do not fit).
 
     For each cached goal cell `g`, in row `s = slots([g])[0]`: `dist[s, c]` is the number of moves
     from cell `c` to `g` (`UNREACHABLE` if none), and `next[s, c]` the cell a unit at `c` steps to
@@ -39,6 +42,13 @@ class DistanceOracle:
     straight rather than staircase-shaped; ties beyond that go to the lower action index.
     Storing rows in two preallocated matrices lets every unit look up its own row with one
     fancy index, `dist[slots, cells]`, with no per-episode copying.
+
+    Rows in use stay where they are. On a map whose free cells' tables do not all fit, a new goal
+    recycles the rows of goals nobody uses: a caller that keeps reading its rows (`slots`'
+    `holder`, e.g. one world's agents or obstacles) pins them until its next call, and every
+    world on the map (`shared_oracle`) sees its own goals' distances whatever the others reset
+    to. A row is never moved, so slot indices stay valid while they are pinned; when the pinned
+    rows fill the cache it grows (new arrays: read `dist`/`next` again after calling `slots`).
     """
 
     def __init__(
@@ -67,29 +77,44 @@ class DistanceOracle:
         self._slot_of = np.full(n, -1, dtype=np.int64)
         self._goal_of = np.full(capacity, -1, dtype=np.int64)
         self._used = 0
+        # Whether rows can ever be recycled (the cache holds fewer rows than free cells); only
+        # then are the holders' goals recorded.
+        self._recycles = not self.fits_all_goals()
+        # Goals each holder still reads (`slots`' holder): pinned until its next call, or until
+        # the holder is garbage collected (a world that is gone releases its rows).
+        self._held: weakref.WeakKeyDictionary[object, np.ndarray] = weakref.WeakKeyDictionary()
 
     def __len__(self) -> int:
         return self._used
 
-    def slots(self, goals: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+    def slots(
+        self, goals: np.ndarray, keep: np.ndarray | None = None, holder: object | None = None
+    ) -> np.ndarray:
         """Rows of `dist`/`next` holding each goal's tables, computing the missing ones.
 
         Args:
             goals: `(K,)` flat goal cells (free cells of the map).
             keep: other goals whose rows are still in use; only needed on maps too large for the
                 cache to hold every free cell, where rows of other goals may be recycled.
+            holder: who keeps reading these rows (an object of its own per reader, weakly
+                referenced): the rows of `goals` and `keep` are pinned for it, replacing what it
+                pinned before, until its next call. Rows nobody pins may be recycled by any call.
 
         Returns:
             `(K,)` int64 row indices.
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
+        if self._recycles and holder is not None:
+            held = goals if keep is None else np.concatenate([goals, np.ravel(keep)])
+            self._held[holder] = held.astype(np.int64)  # a copy: callers may reuse theirs
         slots = self._slot_of[goals]
         if (slots >= 0).all():
             return slots
         missing = np.unique(goals[slots < 0])
         if missing.size:
             if self._used + missing.size > len(self._goal_of):
-                self._evict(np.concatenate([goals, np.asarray(keep if keep is not None else [])]))
+                live = [goals, np.asarray(keep if keep is not None else [], dtype=np.int64)]
+                self._make_room(missing.size, np.concatenate(live))
             for start in range(0, missing.size, _CHUNK):
                 self._compute(missing[start : start + _CHUNK])
         return self._slot_of[goals]
@@ -128,21 +153,34 @@ class DistanceOracle:
         dist = self._distances(graph, goals)
         return dist, self._next_cells(dist, goals)
 
-    def _evict(self, live: np.ndarray) -> None:
-        """Forgets every row whose goal is not in `live`, compacting the rest to the front."""
-        live = np.unique(live.astype(np.int64))
+    def _make_room(self, needed: int, live: np.ndarray) -> None:
+        """Frees `needed` rows: forgets every goal neither in `live` nor pinned by a holder.
+
+        The rows kept stay where they are (holders index them). If the pinned rows leave too
+        little room, the cache grows.
+        """
+        live = np.concatenate([live, *self._held.values()])
         kept = self._slot_of[live]
-        kept = kept[kept >= 0]
-        if kept.size + (len(self._goal_of) - self._used) > len(self._goal_of):
-            raise MemoryError("distance cache too small for the goals in use")
-        goals = self._goal_of[kept]
-        self.dist[: kept.size] = self.dist[kept]
-        self.next[: kept.size] = self.next[kept]
-        self._slot_of[:] = -1
-        self._goal_of[:] = -1
-        self._slot_of[goals] = np.arange(kept.size)
-        self._goal_of[: kept.size] = goals
-        self._used = kept.size
+        in_use = np.zeros(len(self._goal_of), dtype=bool)
+        in_use[kept[kept >= 0]] = True
+        forgotten = np.flatnonzero(~in_use & (self._goal_of >= 0))
+        self._slot_of[self._goal_of[forgotten]] = -1
+        self._goal_of[forgotten] = -1
+        self._used -= forgotten.size
+        if self._used + needed > len(self._goal_of):
+            self._grow(self._used + needed)
+
+    def _grow(self, rows: int) -> None:
+        """New tables of at least `rows` rows (at most one per free cell), the old rows in place."""
+        old = len(self._goal_of)
+        capacity = min(self.grid_map.free_cells.size, max(rows, 2 * old))
+        occupied = np.flatnonzero(self._goal_of >= 0)
+        for name in ("dist", "next"):
+            table = np.empty((capacity, self.grid_map.num_cells), dtype=np.int32)
+            table[occupied] = getattr(self, name)[occupied]
+            setattr(self, name, table)
+        self._goal_of = np.concatenate([self._goal_of, np.full(capacity - old, -1, np.int64)])
+        self._recycles = not self.fits_all_goals()
 
     @staticmethod
     def _distances(graph: sparse.csr_matrix, goals: np.ndarray) -> np.ndarray:
@@ -153,7 +191,7 @@ class DistanceOracle:
 
     def _compute(self, goals: np.ndarray) -> None:
         dist = self._distances(self._graph, goals)
-        rows = np.arange(self._used, self._used + goals.size)
+        rows = np.flatnonzero(self._goal_of < 0)[: goals.size]  # free rows, wherever they are
         self.dist[rows] = dist
         self.next[rows] = self._next_cells(dist, goals)
         self._slot_of[goals] = rows
@@ -196,6 +234,8 @@ class DistanceOracle:
 
 _SHARED: dict[tuple, DistanceOracle] = {}
 _SHARED_MAX = 8
+#: Memory bound of each shared oracle's cache (`DistanceOracle.max_cache_bytes`).
+SHARED_CACHE_BYTES = 512 << 20
 #: The most maps `reserve_shared_oracles` keeps tables of (each crowded I map's: about 3.5 MB).
 MAX_SHARED_ORACLES = 64
 # Maps whose full tables take at most this much are computed in one go when first shared.
@@ -226,7 +266,7 @@ def shared_oracle(
         if len(_SHARED) >= _SHARED_MAX:
             _SHARED.pop(next(iter(_SHARED)))
         oracle = _SHARED[key] = DistanceOracle(
-            grid_map, connectivity, diagonal_corners=diagonal_corners
+            grid_map, connectivity, SHARED_CACHE_BYTES, diagonal_corners=diagonal_corners
         )
         if oracle.fits_all_goals() and 8 * grid_map.free_cells.size * grid_map.num_cells <= (
             _WARM_BYTES

@@ -104,7 +104,7 @@ class DynamicObstacles:
             self._draw_goals(rng, np.ones(m, dtype=bool))
         else:
             self.goal[:] = goals
-            self.slot[:] = self.oracle.slots(self.goal, keep=self._agent_goals)
+            self.slot[:] = self.oracle.slots(self.goal, keep=self._agent_goals, holder=self)
         self.trail = np.repeat(self.pos[None], self.trail_length, axis=0)
         self.blind = rng.random(m) < self.blind_fraction
         self.waited = np.zeros(m, dtype=np.int64)
@@ -128,7 +128,7 @@ class DynamicObstacles:
             options = pool[(comp[pool] == comp[self.pos[i]]) & (pool != self.pos[i])]
             self.goal[i] = rng.choice(options) if options.size else self.pos[i]
         live = np.concatenate([self.goal, self._agent_goals])
-        self.slot[which] = self.oracle.slots(self.goal[which], keep=live)
+        self.slot[which] = self.oracle.slots(self.goal[which], keep=live, holder=self)
 
     def step(self, rng: np.random.Generator, agent_occupied: np.ndarray) -> np.ndarray:
         """Moves every obstacle one step; returns the `(M,)` cells they held before it.
