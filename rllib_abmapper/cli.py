@@ -41,6 +41,7 @@ from rllib_abmapper.cli_checks import (
     int_range,
 )
 from rllib_abmapper.env.config import SCENARIOS, ConfigError, make_env_config
+from rllib_abmapper.env.episode_sampling import SAMPLING_KEY, refuse_sampling
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
 from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run_episode
@@ -166,7 +167,18 @@ def _key_values(items: list[str] | None, flag: str, nested: bool = False) -> dic
 def _env_config(args: argparse.Namespace) -> dict[str, Any]:
     raw: dict[str, Any] = {"scenario": args.scenario, **_key_values(args.set, "--set", True)}
     make_env_config(raw)  # fail here, with the field named, before any episode
+    _refuse_sampling(raw, args.command)
     return raw
+
+
+def _refuse_sampling(env_config: dict[str, Any], command: str) -> None:
+    """Refuses `--set episode_sampling=...`: `command` plays one setting (`refuse_sampling`)."""
+    refuse_sampling(
+        env_config,
+        f"--set {SAMPLING_KEY}",
+        f"abmapper {command}",
+        "e.g. --set num_agents=35 --set map_generator=maze (values the spec draws from)",
+    )
 
 
 def _add_env_args(p: argparse.ArgumentParser) -> None:
@@ -563,6 +575,7 @@ def cmd_bound(args: argparse.Namespace) -> int:
             "--set tasks: the bound is one of one-shot success rates; allowed: one_shot "
             "(abmapper evaluate --set tasks=lifelong measures throughput)"
         )
+    _refuse_sampling(sets, "bound")
     maps = args.map_seeds or [None]
     runners = {
         (scenario, m): HindsightRunner(

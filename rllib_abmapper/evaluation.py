@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
+from rllib_abmapper.env.episode_sampling import SAMPLING_KEY, refuse_sampling
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_rgb
 
@@ -286,6 +287,12 @@ def evaluate(
     if seed < 0:
         raise ConfigError(f"evaluate: seed must be >= 0, got {seed}")
     config = make_env_config(env_config)
+    refuse_sampling(
+        config,
+        f"env_config.{SAMPLING_KEY}",
+        "evaluate",
+        "each without the key: e.g. num_agents=35, map_generator='maze' (values it draws from)",
+    )
     check = getattr(policy, "check", None)
     if check is not None and episodes:
         # A policy that cannot act in this world says so now, before any worker starts.

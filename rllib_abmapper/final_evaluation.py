@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 
 from rllib_abmapper.env.config import ConfigError, make_env_config
+from rllib_abmapper.env.episode_sampling import SAMPLING_KEY
 from rllib_abmapper.evaluation import EvaluationReport, Policy, evaluate
 from rllib_abmapper.policies.shielding import SHIELDS
 
@@ -211,6 +212,14 @@ def check_final_evaluation(
         errors.append(
             f"{where}.map_seeds: pick generated maps, but the env reads its map from {source}; "
             "drop final_evaluation or train on a generated map"
+        )
+        return None
+    if world.get(SAMPLING_KEY) is not None:
+        errors.append(
+            f"{where}: plays one fixed setting, but the training env draws its settings per "
+            f"episode (env_config.{SAMPLING_KEY}); evaluate one team size and map family at a "
+            f"time: set: {{{SAMPLING_KEY}: null, num_agents: 35, map_generator: maze}} (values "
+            "it draws from)"
         )
         return None
     if world.get("tasks") == "lifelong":  # no preset sets tasks

@@ -255,3 +255,14 @@ def test_the_observer_pads_its_rows_with_zeros_and_leaves_the_agents_rows_alone(
         assert not pgrid[12:].any() and not pvector[12:].any()
         outs = [w.step(np.full(12, step % 9)) for w in (plain, padded)]
         views = [(out.grid, out.vector) for out in outs]
+
+
+def test_evaluate_refuses_a_spec_it_would_ignore_before_any_episode():
+    from rllib_abmapper.evaluation import RandomPolicy, evaluate
+
+    config = {"scenario": "tiny", "episode_sampling": {"num_agents": [2, 4]}}
+    with pytest.raises(
+        ConfigError, match=r"^env_config\.episode_sampling: evaluate plays one"
+    ) as err:
+        evaluate(config, RandomPolicy(), 2, seed=0)
+    assert "\n" not in str(err.value) and "num_agents=35" in str(err.value)

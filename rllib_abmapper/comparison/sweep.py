@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.episode_sampling import SAMPLING_KEY
 
 #: `--methods` name -> (Tune trainable, tuned_examples folder, column label), in the paper's order.
 METHODS: dict[str, tuple[str, str, str]] = {
@@ -189,6 +190,14 @@ def plan_sweep(
             )
             if exp.run != trainable:
                 raise ConfigError(f"{path}: run: {exp.run!r}, expected {trainable!r} for {method}")
+            if (exp.config.get("env_config") or {}).get(SAMPLING_KEY) is not None:
+                # Each trial is evaluated on one fixed setting, the draws would be ignored.
+                raise ConfigError(
+                    f"--config env_config.{SAMPLING_KEY}: compare evaluates every trial on one "
+                    "fixed setting and would ignore the settings drawn per episode; compare one "
+                    f"team size and map family at a time, e.g. --config env_config.{SAMPLING_KEY}"
+                    "=null --config env_config.num_agents=35 (values the spec draws from)"
+                )
             if (exp.config.get("env_config") or {}).get("tasks") == "lifelong":
                 # The table ranks one-shot success rates, which lifelong episodes do not have.
                 raise ConfigError(

@@ -248,6 +248,27 @@ class EpisodeSampler:
         return [{**fixed, **dict(zip(map_names, combo, strict=True))} for combo in combos]
 
 
+def refuse_sampling(config: Mapping[str, Any] | EnvConfig, where: str, what: str, how: str) -> None:
+    """Raises a one-line ConfigError when `config` draws settings per episode.
+
+    Evaluations, renders and bounds play one fixed setting (`GridWorld`): a spec there would be
+    ignored, and the numbers would silently be those of the base setting only.
+
+    Args:
+        config: an env_config or `EnvConfig`.
+        where: how the user names the key (`--set episode_sampling`, `final_evaluation.set`).
+        what: what plays the fixed setting (`abmapper evaluate`).
+        how: how to give one setting instead.
+    """
+    spec = config.episode_sampling if isinstance(config, EnvConfig) else config.get(SAMPLING_KEY)
+    if spec is None:
+        return
+    raise ConfigError(
+        f"{where}: {what} plays one fixed setting and would ignore the settings drawn per "
+        f"episode; evaluate one team size and map family at a time, {how}"
+    )
+
+
 def check_episode_sampling(config: Mapping[str, Any]) -> None:
     """Builds a world for every setting of `EpisodeSampler.check_settings`; no-op without a spec.
 

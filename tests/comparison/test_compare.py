@@ -109,4 +109,9 @@ def test_config_overrides_reach_every_run_and_typos_are_rejected(tmp_path, capsy
     assert "mask_blocked_moves" in capsys.readouterr().err
     assert main([*argv, "--config", "env_config.tasks=lifelong"]) == 2  # no success rates
     assert "env_config.tasks: compare ranks one-shot success rates" in capsys.readouterr().err
+    # Trials are evaluated on one fixed setting: drawn settings would be ignored.
+    assert main([*argv, "--config", "env_config.episode_sampling={num_agents: [2, 4]}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("abmapper: --config env_config.episode_sampling: compare evaluates")
+    assert err.count("\n") == 0 and "--config env_config.num_agents=35" in err
     assert not ray.is_initialized()

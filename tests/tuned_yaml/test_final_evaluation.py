@@ -91,12 +91,28 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
             {},
             "final_evaluation: compares one-shot success rates, but the evaluation world has tasks",
         ),
+        (
+            {},
+            {"scenario": "tiny", "episode_sampling": {"num_agents": [2, 4]}},
+            {},
+            "final_evaluation: plays one fixed setting, but the training env draws its settings "
+            + "per episode (env_config.episode_sampling); evaluate one team size and map family "
+            + "at a time: set: {episode_sampling: null, num_agents: 35",
+        ),
     ],
 )
 def test_bad_final_evaluation_is_refused_naming_the_key(raw, env_config, spec, needle):
     with pytest.raises(ConfigError, match=re.escape(needle)) as err:
         tuned_yaml.parse_experiments(_experiment(raw, env_config, **spec), "f.yaml")
     assert str(err.value).startswith("f.yaml: experiment 'exp': final_evaluation")
+
+
+def test_final_evaluation_of_a_sampled_run_evaluates_the_one_setting_set_names():
+    env_config = {"scenario": "tiny", "episode_sampling": {"num_agents": [2, 4]}}
+    raw = {"set": {"episode_sampling": None, "num_agents": 4}}
+    (exp,) = tuned_yaml.parse_experiments(_experiment(raw, env_config), "f.yaml")
+    world = exp.final_evaluation.world(100)
+    assert world["num_agents"] == 4 and world.get("episode_sampling") is None
 
 
 def test_final_evaluation_needs_the_team_env():
