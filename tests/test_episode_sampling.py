@@ -266,3 +266,26 @@ def test_evaluate_refuses_a_spec_it_would_ignore_before_any_episode():
     ) as err:
         evaluate(config, RandomPolicy(), 2, seed=0)
     assert "\n" not in str(err.value) and "num_agents=35" in str(err.value)
+
+
+# capsys is read (and so emptied) at every example.
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    spec=st.fixed_dictionaries(
+        {},
+        optional={"num_agents": sizes, "map_seed": sizes, "map_generator": generator_lists},
+    ),
+    command=st.sampled_from(["evaluate", "bound", "render"]),
+)
+def test_any_spec_given_to_evaluate_render_or_bound_is_refused_in_one_line(spec, command, capsys):
+    import yaml
+
+    from rllib_abmapper.cli import main
+
+    text = yaml.safe_dump(spec, default_flow_style=True).strip()
+    argv = [command, "--scenario", "tiny", "--set", f"episode_sampling={text}"]
+    assert main([*argv, "--ascii"] if command == "render" else argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("abmapper: --set episode_sampling:"), err
