@@ -131,7 +131,8 @@ class DistanceOracle:
 
     def distance(self, goal: int) -> np.ndarray:
         """The `(H*W,)` distance row of one goal."""
-        return self.dist[self.slots(np.asarray([goal]))[0]]
+        row = self.slots(np.asarray([goal]))[0]  # first: the call may grow `dist`
+        return self.dist[row]
 
     def tables_without(
         self, goals: np.ndarray, blocked: np.ndarray

@@ -67,7 +67,8 @@ class HindsightRunner:
         bound = hindsight_bound(record, self.moves, obstacles)
         seconds["bound"] = time.perf_counter() - clock
         clock = time.perf_counter()
-        goal_distance = world.oracle.dist[world.oracle.slots(record.goals)]
+        rows = world.oracle.slots(record.goals)  # before reading `dist`: the call may grow it
+        goal_distance = world.oracle.dist[rows]
         plan = prioritized_plans(record, self.moves, goal_distance, obstacles)
         seconds["prioritized"] = time.perf_counter() - clock
         clock = time.perf_counter()

@@ -96,6 +96,11 @@ def test_worlds_on_one_map_keep_their_distances_through_each_others_resets(
                     world.step(rng.integers(0, world.num_actions, world.num_agents))
         for k, other in enumerate(worlds):
             assert wrong_rows(other, fresh) == [], f"world {k} after turn {turn}"
+    # Four worlds pin more rows than the 64 the cache started with: it grew, and only as far as
+    # the rows in use need (far fewer than the map's free cells).
+    rows = worlds[0].oracle.dist.shape[0]
+    assert rows < worlds[0].grid_map.free_cells.size // 2
+    assert count < 4 or rows > 64
 
 
 def test_one_world_keeps_its_agents_distances_while_its_obstacles_draw_new_goals(
