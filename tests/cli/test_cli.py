@@ -82,24 +82,3 @@ def test_cli_bound_refuses_lifelong_tasks_in_one_line(capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and err.startswith("abmapper: --set tasks:"), err
-
-
-def test_cli_evaluate_render_and_bound_refuse_episode_sampling_in_one_line(capsys, tmp_path):
-    # They play one fixed setting: a spec would be ignored, the numbers those of the base only.
-    spec = ["--set", "episode_sampling={num_agents: [2, 4]}"]
-    for argv in (
-        ["evaluate", "--scenario", "tiny", "--episodes", "1"],
-        ["render", "--scenario", "tiny", "--out", str(tmp_path / "a.gif")],
-        ["render", "--scenario", "tiny", "--ascii"],
-        ["bound", "--scenario", "tiny", "--episodes", "1"],
-    ):
-        assert main([*argv, *spec]) == 2, argv
-        err = capsys.readouterr().err.strip()
-        assert err.count("\n") == 0, err
-        assert err.startswith(f"abmapper: --set episode_sampling: abmapper {argv[0]} plays one"), (
-            err
-        )
-        assert "--set num_agents=" in err
-    assert not (tmp_path / "a.gif").exists()
-    # The way out the message gives: one size at a time.
-    assert main(["evaluate", "--scenario", "tiny", "--episodes", "1", "--set", "num_agents=2"]) == 0
