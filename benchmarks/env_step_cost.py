@@ -115,10 +115,12 @@ def profile(case: str, episodes: int) -> None:
     replay(config, recorded[:1])
     prof = cProfile.Profile()
     prof.enable()
-    steps, wall, cpu = replay(config, recorded)
+    steps, _, cpu = replay(config, recorded)
     prof.disable()
     print(f"{case}: {steps:,} agent-steps, {cpu:.3f} CPU s ({steps / cpu:,.0f}/s), {load()}")
-    pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    stats = pstats.Stats(prof)
+    stats.sort_stats("tottime").print_stats(30)
+    stats.sort_stats("cumulative").print_stats("rllib_abmapper", 30)
 
 
 def main() -> None:
@@ -131,9 +133,11 @@ def main() -> None:
     parser.add_argument("--child", choices=list(CASES), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        return child(args.child, args.episodes)
+        child(args.child, args.episodes)
+        return
     if args.profile:
-        return profile(args.profile, args.episodes)
+        profile(args.profile, args.episodes)
+        return
     print(f"checkouts: {', '.join(args.checkouts)}; {args.episodes} episodes per timing")
     for case in args.cases:
         print(f"{case}: {load()}", flush=True)

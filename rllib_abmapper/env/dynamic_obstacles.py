@@ -67,6 +67,9 @@ class DynamicObstacles:
         # The oracle's move rules (connectivity, diagonal corners) are the obstacles' too.
         self._neighbours = grid_map.neighbours(oracle.connectivity, oracle.diagonal_corners)
         self._components = grid_map.components(oracle.connectivity, oracle.diagonal_corners)
+        # The local re-plan's lookups: each move's cell (0 where blocked, masked by `_open`).
+        self._open = self._neighbours >= 0
+        self._safe = np.where(self._open, self._neighbours, 0)
 
     def reset(
         self,
@@ -88,7 +91,9 @@ class DynamicObstacles:
         """
         m = self.count
         if positions is None:
-            candidates = np.setdiff1d(self.grid_map.free_cells, np.flatnonzero(forbidden_start))
+            # What np.setdiff1d returns (free cells are sorted and distinct), without its sort.
+            free = self.grid_map.free_cells
+            candidates = free[~forbidden_start[free]]
             if candidates.size < m:
                 raise ValueError(
                     f"num_dynamic_obstacles: {m} obstacles do not fit in the "
@@ -96,7 +101,7 @@ class DynamicObstacles:
                 )
             positions = rng.choice(candidates, size=m, replace=False)
         self.pos = np.asarray(positions, dtype=np.int64).copy()
-        self._goal_pool = np.setdiff1d(self.grid_map.free_cells, np.flatnonzero(forbidden_goal))
+        self._goal_pool = self.grid_map.free_cells[~forbidden_goal[self.grid_map.free_cells]]
         self._agent_goals = np.flatnonzero(forbidden_goal)
         self.goal = np.empty(m, dtype=np.int64)
         self.slot = np.zeros(m, dtype=np.int64)
@@ -181,12 +186,12 @@ class DynamicObstacles:
     ) -> np.ndarray:
         """Best free neighbour (or stay) by distance-to-goal + noise for the obstacles `idx`."""
         here = self.pos[idx]
-        cand = self._neighbours[here]  # (K, A), column 0 = stay
-        valid = cand >= 0
-        safe = np.where(valid, cand, 0)
-        valid[:, 1:] &= ~occupied[safe[:, 1:]]
-        dist = self.oracle.dist[self.slot[idx, None], safe].astype(np.float64)
+        cand = self._safe[here]  # (K, A), column 0 = stay; blocked moves masked by `valid`
+        valid = self._open[here] & ~occupied[cand]
+        valid[:, 0] = True  # staying is always possible (its own cell reads as occupied)
+        dist = self.oracle.dist[self.slot[idx, None], cand].astype(np.float64)
         score = dist + self.agitation * rng.random(cand.shape)
         score += _BACKTRACK_COST * (cand == self.trail[0, idx, None])
         score[~valid] = np.inf
+        # The chosen entry is valid (staying always is), so it is a real neighbour cell.
         return cand[np.arange(idx.size), np.argmin(score, axis=1)]

@@ -58,17 +58,18 @@ class GridMap:
         grid.setflags(write=False)
         object.__setattr__(self, "obstacles", grid)
 
-    @property
+    # Cached: the step reads these thousands of times per episode, and the map never changes.
+    @cached_property
     def height(self) -> int:
         """Number of rows."""
         return int(self.obstacles.shape[0])
 
-    @property
+    @cached_property
     def width(self) -> int:
         """Number of columns."""
         return int(self.obstacles.shape[1])
 
-    @property
+    @cached_property
     def num_cells(self) -> int:
         """Height x width."""
         return self.height * self.width

@@ -56,7 +56,7 @@ from rllib_abmapper.env.goal_sequences import GOAL_STREAM, GoalSequences
 from rllib_abmapper.env.grid_map import GridMap, action_deltas
 from rllib_abmapper.env.map_formats import MapFormatError, load_map, parse_ascii
 from rllib_abmapper.env.map_generator import generate_map
-from rllib_abmapper.env.move_conflicts import contested, crossed, crossing_keys, yield_moves
+from rllib_abmapper.env.move_conflicts import contested, crossed, move_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.obstacle_forecast import MotionModel, ObstacleForecast
 from rllib_abmapper.env.pibt_shield import pibt_actions, slack_priority
@@ -248,6 +248,12 @@ class GridWorld:
             self.forecast = ObstacleForecast(gm, self._neighbours, model, cfg.forecast_steps)
         self.rng = np.random.default_rng(cfg.seed)
         self._idx = np.arange(n)
+        # Constants the step reads every step, looked up once (at 35 agents the step is mostly
+        # per-call overhead, so a property call or a rebuilt table shows in its cost).
+        self._num_cells = gm.num_cells
+        self._block = cfg.finished_agents == "block"
+        self._move_keys = move_keys(self._neighbours, gm)
+        self._spare = gm.num_cells + self._idx  # cells no agent can target: vertex test keys
         self.episode_over = True  # no episode until reset()
         # Fail now, not in the first reset on a remote worker, if tasks cannot be drawn.
         if self._fixed is None:
@@ -333,52 +339,54 @@ class GridWorld:
         if self.episode_over:
             raise RuntimeError("no episode is running (not reset yet, or over); call reset() first")
         actions = self._check_actions(actions)
-        gm, cfg, rw = self.grid_map, self.config, self.config.rewards
+        cfg, rw, cells = self.config, self.config.rewards, self._num_cells
         pos = self.hist[0]
         active = self.status == ACTIVE
-        blocking = active | (self.status != ACTIVE) & (cfg.finished_agents == "block")
+        # Finished agents block their cells with `finished_agents="block"`, else they are gone.
+        blocking = np.ones_like(active) if self._block else active
 
-        agent_held = np.zeros(gm.num_cells, dtype=bool)
-        agent_held[pos[blocking]] = True
+        agent_held = np.zeros(cells, dtype=bool)
+        agent_held[pos if self._block else pos[active]] = True
         obstacle_before = self.obstacles.step(self.rng, agent_held)
-        obstacle_held = np.zeros(gm.num_cells, dtype=bool)
+        obstacle_held = np.zeros(cells, dtype=bool)
         obstacle_held[obstacle_before] = True
         obstacle_held[self.obstacles.pos] = True
 
         act = np.where(active, actions, 0)
-        target = self._neighbours[pos, act]
         if cfg.agent_conflicts == "yield":
             priority = self.rng.random(self.num_agents)
-            act = yield_moves(pos, act, self._neighbours, priority, gm)
-            target = self._neighbours[pos, act]  # a yielding agent's stay is its own cell
+            act = yield_moves(pos, act, self._neighbours, priority, self.grid_map)
         elif cfg.agent_conflicts == "pibt":
             act = self._shield(pos, act, active, blocking, obstacle_before)
-            target = self._neighbours[pos, act]
+        target = self._neighbours[pos, act]  # a yielding agent's stay is its own cell
         moving = act != 0
         static_hit = moving & (target < 0)
         target = np.where(static_hit, pos, target)
-        dynamic_hit = moving & ~static_hit & obstacle_held[target]
-        agent_hit = moving & ~static_hit & ~dynamic_hit & agent_held[target]
-        ok = moving & ~static_hit & ~dynamic_hit & ~agent_hit
-        vertex = ok & contested(
-            np.where(ok, target, gm.num_cells + self._idx), gm.num_cells + self.num_agents
-        )
+        free = moving & ~static_hit
+        dynamic_hit = free & obstacle_held[target]
+        free &= ~dynamic_hit
+        agent_hit = free & agent_held[target]
+        ok = free & ~agent_hit
+        vertex = ok & contested(np.where(ok, target, self._spare), cells + self.num_agents)
         agent_hit |= vertex
         ok &= ~vertex
-        keys = np.where(ok, crossing_keys(pos, target, gm), -1)
-        cross_obstacle = ok & crossed(keys, self.obstacles.last_keys, gm.num_cells)
-        cross_agent = ok & crossed(keys, keys, gm.num_cells)
+        keys = np.where(ok, self._move_keys[pos, act], -1)
+        cross_obstacle = ok & crossed(keys, self.obstacles.last_keys, cells)
+        cross_agent = ok & crossed(keys, keys, cells)
         dynamic_hit |= cross_obstacle
         agent_hit |= cross_agent & ~cross_obstacle
         ok &= ~(cross_obstacle | cross_agent)
         new_pos = np.where(ok, target, pos)
 
-        # Rewards (paper's terms; module docstring of config.RewardConfig).
+        # Rewards (paper's terms; module docstring of config.RewardConfig). A term whose weight
+        # is 0 is skipped: adding or subtracting 0.0 leaves the sum as it is.
         reward = np.where(moving, rw.move, rw.stay)
         reward += static_hit * rw.static_collision
         reward += dynamic_hit * rw.dynamic_collision + agent_hit * rw.agent_collision
-        reward -= rw.off_route_lambda * self._off_route(new_pos)
-        reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
+        if rw.off_route_lambda:
+            reward -= rw.off_route_lambda * self._off_route(new_pos)
+        if rw.oscillation:
+            reward += ((new_pos == self.hist[1]) & ok) * rw.oscillation
         reached = active & (new_pos == self.goals)
         reward += reached * rw.goal
         if rw.progress:
@@ -617,10 +625,14 @@ class GridWorld:
     def _observe(self) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
         active = self.status == ACTIVE
-        frozen_blocking = ~active if cfg.finished_agents == "block" else np.zeros_like(active)
+        frozen_blocking = ~active if self._block else np.zeros_like(active)
         remaining = self.routes.distance(self.hist[0])
         progress = remaining / np.maximum(self.initial_distance, 1)
-        time_left = np.clip((self.budget - (self.t - self.goal_start)) / self.budget, 0.0, 1.0)
+        # np.clip's Python wrapper costs more than these two ufuncs (the same values: no NaN,
+        # the budget is at least 1).
+        time_left = np.minimum(
+            np.maximum((self.budget - (self.t - self.goal_start)) / self.budget, 0.0), 1.0
+        )
         lags = cfg.trail_length
         forecast = None
         if self.forecast is not None:

@@ -33,11 +33,23 @@ def crossing_keys(src: np.ndarray, dst: np.ndarray, grid_map: GridMap) -> np.nda
     return np.where(diagonal, block * 2 + (dr == dc), -1)
 
 
+def move_keys(neighbours: np.ndarray, grid_map: GridMap) -> np.ndarray:
+    """`(H*W, A)` the `crossing_keys` of every move of a `GridMap.neighbours` table, -1 if blocked.
+
+    A lookup `move_keys[cell, action]` is what `crossing_keys(cell, neighbours[cell, action])`
+    computes, in one gather instead of a dozen array operations (the step pays it every step).
+    """
+    src = np.broadcast_to(np.arange(neighbours.shape[0])[:, None], neighbours.shape)
+    return crossing_keys(src, np.where(neighbours >= 0, neighbours, src), grid_map)
+
+
 def crossed(keys: np.ndarray, other_keys: np.ndarray, num_cells: int) -> np.ndarray:
     """`(K,)` bool: which of `keys` are crossed by a move in `other_keys` (-1 entries ignored)."""
-    hits = np.zeros(2 * num_cells, dtype=bool)
-    hits[other_keys[other_keys >= 0]] = True
-    return (keys >= 0) & hits[np.where(keys >= 0, keys ^ 1, 0)]
+    # Two spare slots instead of masking the -1 entries: a -1 in `other_keys` marks the last one,
+    # and a -1 in `keys` reads `-1 ^ 1 = -2`, the one before it, which nothing marks.
+    hits = np.zeros(2 * num_cells + 2, dtype=bool)
+    hits[other_keys] = True
+    return hits[keys ^ 1]
 
 
 def contested(targets: np.ndarray, num_cells: int) -> np.ndarray:

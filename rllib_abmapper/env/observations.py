@@ -131,6 +131,10 @@ class ObservationBuilder:
             1.0 - np.arange(trail_length + 1, dtype=np.float32) / (trail_length + 1)
         ).astype(np.float32)
         self._owners = np.full((trail_length + 1, grid_map.num_cells), -1, dtype=np.int64)
+        self._lag_idx = np.arange(trail_length + 1)[:, None]
+        self._lag_column = self._lag_values[:, None, None]
+        # Per count of active agents and obstacles: channel offsets and values of the trail scatter.
+        self._trail_patterns: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def build(
         self,
@@ -163,7 +167,7 @@ class ObservationBuilder:
             `(grid, vector)`: `(N, C, V, V)` and `(N, D)` float32.
         """
         n = agent_hist.shape[1]
-        r, lag_values, cell0 = self.radius, self._lag_values, self._cell0
+        r, cell0 = self.radius, self._cell0
         ref = self.encoding == "reference"
         here = agent_hist[0]
         act_hist = agent_hist[:, active]
@@ -176,26 +180,16 @@ class ObservationBuilder:
         # fall with age), agents and obstacles in one scatter.
         lags = self.trail_length + 1
         obstacle_hist = np.concatenate([obstacle_pos[None], obstacle_trail], axis=0)
-        targets = np.concatenate(
-            [
-                (cell0[act_hist] + self._agent_ch).ravel(),
-                (cell0[obstacle_hist] + self._obstacle_ch).ravel(),
-            ]
-        )
-        values = np.concatenate(
-            [
-                np.repeat(lag_values, act_hist.shape[1]),
-                np.repeat(lag_values, obstacle_hist.shape[1]),
-            ]
-        )
-        np.maximum.at(self._flat, targets, values)
+        units = np.concatenate([act_hist, obstacle_hist], axis=1)  # (lags, Na + M)
+        offsets, values = self._trail_pattern(act_hist.shape[1], obstacle_hist.shape[1])
+        np.maximum.at(self._flat, (cell0[units] + offsets).ravel(), values)
         if self.forecast_channel:
             self._flat[cell0 + FORECAST_CHANNEL] = forecast
 
         rows, cols = self._rows[here], self._cols[here]
         grid = self._windows[rows, cols]  # (N, C, V, V), a copy
         idx = np.arange(n)
-        self._remove_own_trail(grid, agent_hist, active, obstacle_hist, idx, lags)
+        self._remove_own_trail(grid, act_hist, np.flatnonzero(active), obstacle_hist, lags)
         if ref:
             grid[idx, 0, r, r] = 0.0
 
@@ -228,13 +222,21 @@ class ObservationBuilder:
             vector[:, -1] = np.minimum(waiting, WAIT_SCALE) / WAIT_SCALE
         return grid, vector
 
+    def _trail_pattern(self, agents: int, obstacles: int) -> tuple[np.ndarray, np.ndarray]:
+        """`(1, agents + obstacles)` channel offsets and `(lags * (agents + obstacles),)` values."""
+        pattern = self._trail_patterns.get((agents, obstacles))
+        if pattern is None:
+            offsets = np.repeat([self._agent_ch, self._obstacle_ch], [agents, obstacles])[None]
+            values = np.repeat(self._lag_values, agents + obstacles)
+            pattern = self._trail_patterns[agents, obstacles] = (offsets, values)
+        return pattern
+
     def _remove_own_trail(
         self,
         grid: np.ndarray,
-        agent_hist: np.ndarray,
-        active: np.ndarray,
+        hist: np.ndarray,
+        ids: np.ndarray,
         obstacle_hist: np.ndarray,
-        idx: np.ndarray,
         lags: int,
     ) -> None:
         """Rewrites the agent channel on each agent's own current and past cells.
@@ -244,19 +246,15 @@ class ObservationBuilder:
         any) was there and how recently: the cell's value is the most recent such visit. In the
         reference encoding dynamic obstacles share the channel and are added back.
         """
-        owners = self._owners
-        lag_idx = np.arange(lags)[:, None]
-        ids = idx[active]
-        hist = agent_hist[:, active]  # (k, Na); only active agents carry a trail
+        owners, lag_idx = self._owners, self._lag_idx
+        # hist: (k, Na) cells of the active agents `ids`; only active agents carry a trail.
         owners[lag_idx, hist] = ids
         seen = owners[:, hist]  # (lag l, own lag k, Na): who stood on my lag-k cell at lag l
         owners[lag_idx, hist] = -1  # leave the scratch map clean for the next call
         others = (seen >= 0) & (seen != ids)
-        # Most recent visit by another agent; an explicit pairwise max over the few lags is
-        # several times faster than numpy's reduction along a short leading axis.
-        value = others[0] * self._lag_values[0]
-        for lag in range(1, lags):
-            np.maximum(value, others[lag] * self._lag_values[lag], out=value)
+        # Most recent visit by another agent: one reduction over the lags (numpy 2's max along a
+        # short leading axis is 2-10x faster than a pairwise maximum per lag, measured).
+        value = (others * self._lag_column).max(axis=0)
         if self.encoding == "reference":
             obstacle_value = np.zeros(self.grid_map.num_cells, dtype=np.float32)
             np.maximum.at(
