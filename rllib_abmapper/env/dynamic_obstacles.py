@@ -17,7 +17,7 @@ import numpy as np
 
 from rllib_abmapper.env.distance_fields import DistanceOracle
 from rllib_abmapper.env.grid_map import GridMap
-from rllib_abmapper.env.move_conflicts import crossed, crossing_keys
+from rllib_abmapper.env.move_conflicts import crossed, crossing_keys, step_key_tables
 
 # Extra cost of stepping back onto the previous cell during a local re-plan: discourages
 # two-cell back-and-forth without forbidding it in dead ends.
@@ -70,6 +70,7 @@ class DynamicObstacles:
         # The local re-plan's lookups: each move's cell (0 where blocked, masked by `_open`).
         self._open = self._neighbours >= 0
         self._safe = np.where(self._open, self._neighbours, 0)
+        self._key_tables = step_key_tables(grid_map.width)
 
     def reset(
         self,
@@ -168,7 +169,7 @@ class DynamicObstacles:
         best = np.full(cells, -1.0)
         np.maximum.at(best, target, priority)
         moving &= priority == best[target]
-        keys = np.where(moving, crossing_keys(self.pos, target, self.grid_map), -1)
+        keys = np.where(moving, self._crossing_keys(target), -1)
         crossing = crossed(keys, keys, cells)
         moving &= ~crossing
         keys[crossing] = -1
@@ -180,6 +181,14 @@ class DynamicObstacles:
         self.trail[0] = self.pos
         self.pos = target
         return prev
+
+    def _crossing_keys(self, target: np.ndarray) -> np.ndarray:
+        """`(M,)` `crossing_keys` of the moves from `pos` to the neighbour (or own) cells `target`."""
+        if self._key_tables is None:
+            return crossing_keys(self.pos, target, self.grid_map)
+        scale, offset = self._key_tables
+        step = target - self.pos
+        return scale[step] * np.minimum(self.pos, target) + offset[step]
 
     def _local_repair(
         self, rng: np.random.Generator, idx: np.ndarray, occupied: np.ndarray

@@ -43,6 +43,31 @@ def move_keys(neighbours: np.ndarray, grid_map: GridMap) -> np.ndarray:
     return crossing_keys(src, np.where(neighbours >= 0, neighbours, src), grid_map)
 
 
+def step_key_tables(width: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Lookups of `crossing_keys` by the flat step `d = dst - src` of a move to a neighbour cell.
+
+    The key of a move is `scale[d] * min(src, dst) + offset[d]`: the 2x2 block of a diagonal is
+    `min(src, dst)` on the main diagonal and one cell left of it on the other, and straight moves
+    and stays get `0 * min - 1 = -1`. Six array operations instead of a dozen, for units that
+    only know their target cell (the dynamic obstacles).
+
+    Args:
+        width: the map's width.
+
+    Returns:
+        `(scale, offset)`, each `(2 * width + 3,)` int64, indexed by `d` (a negative `d` wraps
+        around); None for `width < 3`, where a diagonal and a straight step can share a `d`.
+    """
+    if width < 3:
+        return None
+    size = 2 * width + 3
+    scale = np.zeros(size, dtype=np.int64)
+    offset = np.full(size, -1, dtype=np.int64)
+    for step, off in ((width + 1, 1), (-width - 1, 1), (width - 1, -2), (1 - width, -2)):
+        scale[step], offset[step] = 2, off
+    return scale, offset
+
+
 def crossed(keys: np.ndarray, other_keys: np.ndarray, num_cells: int) -> np.ndarray:
     """`(K,)` bool: which of `keys` are crossed by a move in `other_keys` (-1 entries ignored)."""
     # Two spare slots instead of masking the -1 entries: a -1 in `other_keys` marks the last one,
