@@ -186,7 +186,9 @@ class ObservationBuilder:
         if self.forecast_channel:
             self._flat[cell0 + FORECAST_CHANNEL] = forecast
 
-        rows, cols = self._rows[here], self._cols[here]
+        # Path cells as map rows/cols; column 0 is each agent's own cell.
+        path_rows, path_cols = self._rows[path], self._cols[path]
+        rows, cols = path_rows[:, 0], path_cols[:, 0]
         grid = self._windows[rows, cols]  # (N, C, V, V), a copy
         idx = np.arange(n)
         self._remove_own_trail(grid, act_hist, np.flatnonzero(active), obstacle_hist, lags)
@@ -194,8 +196,8 @@ class ObservationBuilder:
             grid[idx, 0, r, r] = 0.0
 
         # Guidance path and sub-goal, as window offsets from the agent's cell.
-        prow = self._rows[path] - rows[:, None] + r  # (N, K + 1)
-        pcol = self._cols[path] - cols[:, None] + r
+        prow = path_rows - (rows - r)[:, None]  # (N, K + 1)
+        pcol = path_cols - (cols - r)[:, None]
         ahead = min(SUBGOAL_AHEAD, path.shape[1] - 1)
         if path.shape[1] - 1 > r:  # a path longer than the radius can leave the window
             inside = (prow >= 0) & (prow < self.size) & (pcol >= 0) & (pcol < self.size)
@@ -264,8 +266,10 @@ class ObservationBuilder:
             )
             np.maximum(value, obstacle_value[hist], out=value)
         r = self.radius
-        drow = self._rows[hist] - self._rows[hist[0]] + r  # (k, Na)
-        dcol = self._cols[hist] - self._cols[hist[0]] + r
+        drow = self._rows[hist]  # (k, Na), then as window offsets from the current cell
+        drow -= drow[0] - r
+        dcol = self._cols[hist]
+        dcol -= dcol[0] - r
         who = ids[None, :]
         if lags - 1 > r:  # past cells are at most lags - 1 moves away: inside unless r is tiny
             inside = (np.abs(drow - r) <= r) & (np.abs(dcol - r) <= r)
