@@ -118,14 +118,15 @@ class DynamicObstacles:
 
     def _draw_goals(self, rng: np.random.Generator, which: np.ndarray) -> None:
         """New random goals for the obstacles in `which`, in their own connected component."""
-        idx = np.flatnonzero(which)
+        idx = drawing = np.flatnonzero(which)
         pool = self._goal_pool
         comp = self._components
         for _ in range(64):  # rejection rounds: all obstacles share a component on most maps
             if idx.size == 0 or pool.size == 0:
                 break
             draw = pool[rng.integers(0, pool.size, size=idx.size)]
-            ok = (comp[draw] == comp[self.pos[idx]]) & (draw != self.pos[idx])
+            here = self.pos[idx]
+            ok = (comp[draw] == comp[here]) & (draw != here)
             self.goal[idx[ok]] = draw[ok]
             idx = idx[~ok]
         # Left after the random rounds: obstacles in small pockets. Search their pocket; an
@@ -134,7 +135,7 @@ class DynamicObstacles:
             options = pool[(comp[pool] == comp[self.pos[i]]) & (pool != self.pos[i])]
             self.goal[i] = rng.choice(options) if options.size else self.pos[i]
         live = np.concatenate([self.goal, self._agent_goals])
-        self.slot[which] = self.oracle.slots(self.goal[which], keep=live)
+        self.slot[drawing] = self.oracle.slots(self.goal[drawing], keep=live)
 
     def step(self, rng: np.random.Generator, agent_occupied: np.ndarray) -> np.ndarray:
         """Moves every obstacle one step; returns the `(M,)` cells they held before it.
