@@ -13,7 +13,8 @@ Each timing runs in a fresh process whose `PYTHONPATH` puts one checkout first; 
 alternate, repeat after repeat, so both see the same load. Reports agent-steps (agents x env
 steps, finished agents included: the world builds their observations too) per CPU second of
 that process, the median over `--repeats`, the ratio to the first checkout, and the load
-average. `--profile CASE` prints a cProfile of the replay instead (in this process).
+average. `--profile CASE` prints instead where one checkout's step spends its CPU time (run it
+with `PYTHONPATH=CHECKOUT` for another checkout).
 """
 
 from __future__ import annotations
@@ -102,25 +103,77 @@ def run_child(checkout: str, case: str, episodes: int) -> dict[str, float]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def profile(case: str, episodes: int) -> None:
-    """cProfile of replaying LRA*'s episodes of `case` in this process."""
-    import cProfile
-    import pstats
+#: The functions `--profile` times (inclusive CPU time): the step, its rules and the observations.
+PROFILED = {
+    "rllib_abmapper.env.grid_world:GridWorld": (
+        "step",
+        "reset",
+        "_check_actions",
+        "_observe",
+        "_update_path",
+        "_off_route",
+        "_shield",
+        "_sample_tasks",
+    ),
+    "rllib_abmapper.env.dynamic_obstacles:DynamicObstacles": (
+        "step",
+        "_local_repair",
+        "_draw_goals",
+        "reset",
+    ),
+    "rllib_abmapper.env.observations:ObservationBuilder": ("build", "_remove_own_trail"),
+    "rllib_abmapper.env.agent_routes:AgentRoutes": ("update",),
+}
+
+
+def profile(case: str, episodes: int, repeats: int) -> None:
+    """CPU microseconds per env step in each `PROFILED` function (inclusive), best of `repeats`.
+
+    Each function is wrapped with a CPU-time counter (about 1 us per call of overhead, so
+    the shares of small functions read slightly high); the repeat with the least CPU time is
+    shown, the one least disturbed by other processes.
+    """
+    import importlib
 
     import torch
 
     torch.set_num_threads(1)
+    spent: dict[str, float] = {}
+    calls: dict[str, int] = {}
+
+    def timed(key: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            start = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[key] = spent.get(key, 0.0) + time.process_time() - start
+                calls[key] = calls.get(key, 0) + 1
+
+        return wrapper
+
+    for where, names in PROFILED.items():
+        module, cls_name = where.split(":")
+        cls = getattr(importlib.import_module(module), cls_name)
+        for name in names:
+            setattr(cls, name, timed(f"{cls_name}.{name}", getattr(cls, name)))
     config = CASES[case]
     recorded = record(config, episodes)
-    replay(config, recorded[:1])
-    prof = cProfile.Profile()
-    prof.enable()
-    steps, _, cpu = replay(config, recorded)
-    prof.disable()
-    print(f"{case}: {steps:,} agent-steps, {cpu:.3f} CPU s ({steps / cpu:,.0f}/s), {load()}")
-    stats = pstats.Stats(prof)
-    stats.sort_stats("tottime").print_stats(30)
-    stats.sort_stats("cumulative").print_stats("rllib_abmapper", 30)
+    best = None
+    for _ in range(repeats):
+        spent.clear()
+        calls.clear()
+        steps, _, cpu = replay(config, recorded)
+        if best is None or cpu < best[1]:
+            best = (steps, cpu, dict(spent), dict(calls))
+    steps, cpu, spent, calls = best
+    n = calls["GridWorld.step"]
+    print(
+        f"{case}: {n} env steps, {calls['GridWorld.reset']} resets, {steps:,} agent-steps in "
+        f"{cpu:.3f} CPU s ({steps / cpu:,.0f}/s), {load()}; CPU us per env step (inclusive):"
+    )
+    for key, value in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(f"  {key:<36}{value / n * 1e6:>8.1f}   ({calls[key]} calls)")
 
 
 def main() -> None:
@@ -136,7 +189,7 @@ def main() -> None:
         child(args.child, args.episodes)
         return
     if args.profile:
-        profile(args.profile, args.episodes)
+        profile(args.profile, args.episodes, args.repeats)
         return
     print(f"checkouts: {', '.join(args.checkouts)}; {args.episodes} episodes per timing")
     for case in args.cases:
