@@ -96,6 +96,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     yamls = dict(item.split("=", 1) for item in args.env_yaml)
+    width = max(len(c) for c in args.checkouts) + 2
     modes = ["one-world", f"batched {args.batch}", f"env only {args.batch}"]
     for item in args.checkpoints:
         scenario, _, checkpoint = item.partition("=")
@@ -112,12 +113,12 @@ def main() -> None:
             statistics.median(r[i] for r in rates[args.checkouts[0], "one-world"]) for i in (0, 1)
         ]
         print(
-            f"  {'checkout':<14}{'loop':<14}{'per wall s':>12}{'ratio':>7}{'per CPU s':>12}{'ratio':>7}"
+            f"  {'checkout':<{width}}{'loop':<14}{'per wall s':>12}{'ratio':>7}{'per CPU s':>12}{'ratio':>7}"
         )
         for (checkout, mode), values in rates.items():
             wall, cpu = (statistics.median(r[i] for r in values) for i in (0, 1))
             print(
-                f"  {checkout:<14}{mode:<14}{wall:>12,.0f}{wall / base[0]:>7.2f}{cpu:>12,.0f}"
+                f"  {checkout:<{width}}{mode:<14}{wall:>12,.0f}{wall / base[0]:>7.2f}{cpu:>12,.0f}"
                 f"{cpu / base[1]:>7.2f}   (CPU: {', '.join(f'{r[1]:,.0f}' for r in values)})"
             )
         print(f"  after: {load()}", flush=True)
