@@ -126,6 +126,20 @@ PROFILED = {
 }
 
 
+def cpu_timed(fn: Any, key: str, spent: dict[str, float], calls: dict[str, int]) -> Any:
+    """`fn` adding its CPU seconds to `spent[key]` and its calls to `calls[key]`."""
+
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        start = time.process_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[key] = spent.get(key, 0.0) + time.process_time() - start
+            calls[key] = calls.get(key, 0) + 1
+
+    return wrapper
+
+
 def profile(case: str, episodes: int, repeats: int) -> None:
     """CPU microseconds per env step in each `PROFILED` function (inclusive), best of `repeats`.
 
@@ -141,22 +155,12 @@ def profile(case: str, episodes: int, repeats: int) -> None:
     spent: dict[str, float] = {}
     calls: dict[str, int] = {}
 
-    def timed(key: str, fn: Any) -> Any:
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
-            start = time.process_time()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                spent[key] = spent.get(key, 0.0) + time.process_time() - start
-                calls[key] = calls.get(key, 0) + 1
-
-        return wrapper
-
     for where, names in PROFILED.items():
         module, cls_name = where.split(":")
         cls = getattr(importlib.import_module(module), cls_name)
         for name in names:
-            setattr(cls, name, timed(f"{cls_name}.{name}", getattr(cls, name)))
+            key = f"{cls_name}.{name}"
+            setattr(cls, name, cpu_timed(getattr(cls, name), key, spent, calls))
     config = CASES[case]
     recorded = record(config, episodes)
     best = None

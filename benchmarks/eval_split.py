@@ -17,12 +17,12 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+from env_step_cost import cpu_timed
 from eval_checkouts import env_config_of
 
 from rllib_abmapper.env.grid_world import GridWorld
@@ -40,20 +40,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     spent: dict[str, float] = {}
+    calls: dict[str, int] = {}
 
-    def timed(key: str, fn: Any) -> Any:
-        def wrapper(*a: Any, **k: Any) -> Any:
-            start = time.process_time()
-            try:
-                return fn(*a, **k)
-            finally:
-                spent[key] = spent.get(key, 0.0) + time.process_time() - start
-
-        return wrapper
-
-    GridWorld.step = timed("env step", GridWorld.step)
-    GridWorld.reset = timed("env reset", GridWorld.reset)
-    CheckpointPolicy.act_batch = timed("policy act_batch", CheckpointPolicy.act_batch)
+    GridWorld.step = cpu_timed(GridWorld.step, "env step", spent, calls)
+    GridWorld.reset = cpu_timed(GridWorld.reset, "env reset", spent, calls)
+    CheckpointPolicy.act_batch = cpu_timed(
+        CheckpointPolicy.act_batch, "policy act_batch", spent, calls
+    )
     yamls = dict(item.split("=", 1) for item in args.env_yaml)
     import rllib_abmapper
 
