@@ -111,8 +111,9 @@ def check_actions(
                 f"{name}: expected integers in 0..{num_actions - 1}, got dtype {arr.dtype}"
             )
         arr = arr.astype(np.int64)
-    # Read as unsigned, a negative action is huge: one reduction tests both bounds.
-    if arr.size and arr.view(f"u{arr.dtype.itemsize}").max() >= num_actions:
+    # Read as unsigned (same size and byte order), a negative action is huge: one reduction
+    # tests both bounds.
+    if arr.size and arr.view(arr.dtype.str.replace("i", "u")).max() >= num_actions:
         bad = arr[(arr < 0) | (arr >= num_actions)].flat[0]
         raise ValueError(f"{name}: {bad} is out of range; allowed 0..{num_actions - 1}{note}")
     return arr

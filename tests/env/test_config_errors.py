@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from grid_helpers import make_world
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rllib_abmapper.env.config import ConfigError, EnvConfig, make_env_config
 from rllib_abmapper.env.grid_world import GridWorld
@@ -318,6 +320,27 @@ def test_four_connected_actions_out_of_range():
     world.reset()
     with pytest.raises(ValueError, match="actions"):
         world.step(np.array([0, 5, 0, 0]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    dtype=st.sampled_from(["i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8"]),
+    order=st.sampled_from(["<", ">"]),
+    values=st.lists(st.integers(-300, 300), min_size=4, max_size=4),
+)
+def test_actions_of_any_integer_dtype_are_accepted_exactly_when_in_range(dtype, order, values):
+    """Any width, signedness and byte order: 0..8 passes as those actions, anything else fails."""
+    info = np.iinfo(dtype)
+    values = [min(max(v, info.min), info.max) for v in values]
+    actions = np.array(values, dtype=order + dtype)
+    world = GridWorld({"scenario": "tiny", "seed": 0})
+    world.reset(seed=0)
+    if all(0 <= v <= 8 for v in values):
+        world.step(actions)
+        assert world.t == 1
+    else:
+        with pytest.raises(ValueError, match=r"actions: -?[0-9]+ is out of range; allowed 0\.\.8"):
+            world.step(actions)
 
 
 def test_integer_valued_actions_of_any_kind_are_accepted():
