@@ -107,7 +107,11 @@ GOLDEN: dict[str, tuple[str, ...]] = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+# crowded III (175 agents, about 7 s on a busy 2-core machine) runs with the full suite only.
+@pytest.mark.parametrize(
+    "case",
+    [pytest.param(c, marks=pytest.mark.slow) if c == "crowded_3" else c for c in sorted(CASES)],
+)
 def test_episodes_match_the_recorded_digests(case):
     got = tuple(episode_digest(CASES[case], seed) for seed in SEEDS)
     assert got == GOLDEN[case]
