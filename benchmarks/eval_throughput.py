@@ -1,13 +1,17 @@
 """Evaluation rate of a learned policy: the one-world loop against batched evaluation.
 
     python benchmarks/eval_throughput.py crowded_1=CKPT1 crowded_3=CKPT3 [--episodes 8]
-        [--repeats 3] [--batch-sizes 16 32] [--workers 1] [--greedy]
+        [--repeats 3] [--batch-sizes 16 32] [--workers 1] [--greedy] [--precision fp32 bf16]
+        [--module-forward] [--forward-only]
 
 Per scenario, in one process and alternating on the same episodes (seeds 0, 1, ...):
 
 * `one-world`: the loop `evaluate` ran before batching: one world, one module forward of one env
   step per step, as `CheckpointPolicy.act` made it then (`pre_batching_act`);
-* `batched B`: `evaluate(..., batch_size=B, workers=W)`, one forward per step for B worlds;
+* `batched B`: `evaluate(..., batch_size=B, workers=W)`, one forward per step for B worlds
+  (`policies.actor_pass`, per `--precision`);
+* `batched B, module forward` (`--module-forward`): the same through the module's own
+  `actor_logits`, as before the lean pass;
 * `env only B`: the same batched loop with uniformly random actions, the rate of stepping the
   worlds alone (what a world axis in the env core could speed up; the rest is the policy).
 
@@ -16,6 +20,10 @@ process (what the loop costs whatever else runs on the machine; not for `--worke
 median over `--repeats`, the ratio to the one-world loop's median, and the load average before
 and after each scenario. Any checkpoint of
 `abmapper train` for the scenario's team size works (the rate does not depend on its quality).
+
+`--forward-only`: instead, the forward alone (no env step, no decisions) per world-step, in ms,
+on B worlds taken mid-episode: the module's `actor_logits` against the lean pass at each
+precision, alternating, the median of `--repeats` x 10 calls.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import torch
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
 from rllib_abmapper.multi_agent_envs import team_observation
+from rllib_abmapper.policies.actor_pass import PRECISIONS
 from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
 
@@ -72,6 +81,35 @@ def batched_rate(
     return report.agent_steps / report.seconds, cpu_rate
 
 
+def forward_only(scenario: str, path: str, batch_sizes: list[int], repeats: int) -> None:
+    """Prints ms per world-step of the module's forward and of the lean pass (fp32, bf16)."""
+    env_config = {"scenario": scenario}
+    passes = {p: CheckpointPolicy(path, precision=p).actor for p in PRECISIONS}
+    print(f"{scenario}: forward only, ms per world-step, {load()}")
+    for b in batch_sizes:
+        worlds = []
+        policy = RandomPolicy(seed=b)
+        for k in range(b):
+            world = GridWorld(env_config)
+            world.reset(seed=k)
+            for _ in range(k % 8):  # mid-episode: trails, some agents finished
+                world.step(policy.act(world))
+            worlds.append(world)
+        calls = {"module actor_logits": passes["fp32"].reference}
+        calls.update({f"lean {p}": passes[p] for p in PRECISIONS})
+        times: dict[str, list[float]] = {name: [] for name in calls}
+        for _ in range(repeats * 10):
+            for name, call in calls.items():
+                start = time.perf_counter()
+                call(worlds)
+                times[name].append((time.perf_counter() - start) * 1e3 / b)
+        base = statistics.median(times["module actor_logits"])
+        for name, values in times.items():
+            ms = statistics.median(values)
+            print(f"  B={b:<3} {name:<22}{ms:>8.3f} ms{base / ms:>7.2f}x")
+    print(f"  after: {load()}", flush=True)
+
+
 def load() -> str:
     return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
@@ -84,31 +122,48 @@ def main() -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 32])
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--greedy", action="store_true", help="greedy actions (default sampled)")
+    parser.add_argument("--precision", nargs="+", choices=PRECISIONS, default=["fp32"])
+    parser.add_argument(
+        "--module-forward", action="store_true", help="also batched via the module's forward"
+    )
+    parser.add_argument("--forward-only", action="store_true", help="time the forward alone")
     args = parser.parse_args()
     torch.set_num_threads(1)
     for item in args.checkpoints:
         scenario, _, path = item.partition("=")
+        if args.forward_only:
+            forward_only(scenario, path, args.batch_sizes, args.repeats)
+            continue
         env_config = {"scenario": scenario}
         policy = CheckpointPolicy(path, greedy=args.greedy)
+        policies = {
+            p: CheckpointPolicy(path, greedy=args.greedy, precision=p) for p in args.precision
+        }
+        if args.module_forward:
+            policies["fp32, module forward"] = CheckpointPolicy(path, greedy=args.greedy)
+            policies["fp32, module forward"].actor.lean = False  # `actor_logits`, as before
         print(f"{scenario}: {path} ({'greedy' if args.greedy else 'sampled'}), {load()}")
         one_world_rate(env_config, policy, 1)  # warm-up: module, distance fields, allocator
         rates: dict[str, list[tuple[float, float]]] = {"one-world": []}
         for _ in range(args.repeats):
             rates["one-world"].append(one_world_rate(env_config, policy, args.episodes))
             for b in args.batch_sizes:
-                name = f"batched {b}" + (f" x {args.workers} workers" if args.workers > 1 else "")
-                rate = batched_rate(env_config, policy, args.episodes, b, args.workers)
-                rates.setdefault(name, []).append(rate)
+                for label, batched in policies.items():
+                    name = f"batched {b} {label}"
+                    if args.workers > 1:
+                        name += f" x {args.workers} workers"
+                    rate = batched_rate(env_config, batched, args.episodes, b, args.workers)
+                    rates.setdefault(name, []).append(rate)
                 env_rate = batched_rate(env_config, RandomPolicy(), args.episodes, b, 1)
                 rates.setdefault(f"env only {b}", []).append(env_rate)
         base = [statistics.median(r[i] for r in rates["one-world"]) for i in (0, 1)]
         print(
-            f"  {'':<26}{'per wall s':>12}{'ratio':>7}{'per CPU s':>12}{'ratio':>7}   wall s each"
+            f"  {'':<36}{'per wall s':>12}{'ratio':>7}{'per CPU s':>12}{'ratio':>7}   wall s each"
         )
         for name, values in rates.items():
             wall, cpu = (statistics.median(r[i] for r in values) for i in (0, 1))
             print(
-                f"  {name:<26}{wall:>12,.0f}{wall / base[0]:>7.2f}{cpu:>12,.0f}"
+                f"  {name:<36}{wall:>12,.0f}{wall / base[0]:>7.2f}{cpu:>12,.0f}"
                 f"{cpu / base[1]:>7.2f}   ({', '.join(f'{r[0]:,.0f}' for r in values)})"
             )
         print(f"  after: {load()}", flush=True)

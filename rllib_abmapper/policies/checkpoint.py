@@ -19,9 +19,10 @@ from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.policies import episode_generators
+from rllib_abmapper.policies.actor_pass import ActorPass, check_precision
 from rllib_abmapper.policies.logit_actions import DECISION_MARGIN, choose_actions, decide
 from rllib_abmapper.policies.shielding import check_shield
-from rllib_abmapper.team_form import GRID, VECTOR, team_observation
+from rllib_abmapper.team_form import GRID, VECTOR
 
 __all__ = ["DECISION_MARGIN", "MODULE_ID", "CheckpointPolicy", "choose_actions", "find_module_dir"]
 
@@ -40,6 +41,11 @@ class CheckpointPolicy:
         shield: `"none"`, `"yield"` or `"pibt"` (`policies.shielding`); when given it replaces
             `yield_to_priority`. PIBT takes each agent's chosen action first, then the others
             by probability.
+        precision: `"fp32"` (default: the module's actions) or `"bf16"` (the actor encoder in
+            bfloat16, faster on CPUs with AMX; actions differ from fp32's: `policies.actor_pass`).
+
+    Raises:
+        ConfigError: `precision` or `shield` is not an allowed value.
     """
 
     def __init__(
@@ -49,9 +55,12 @@ class CheckpointPolicy:
         seed: int = 0,
         yield_to_priority: bool = False,
         shield: str | None = None,
+        precision: str = "fp32",
     ):
         torch.set_num_threads(1)
+        self.precision = check_precision(precision)
         self.module, self.module_dir = load_module(path)
+        self.actor = ActorPass(self.module, self.precision)
         self.greedy = greedy
         self.generator = torch.Generator().manual_seed(seed)
         self.shield = check_shield(shield or ("yield" if yield_to_priority else "none"))
@@ -118,17 +127,7 @@ class CheckpointPolicy:
 
     def _logits(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
         """`(B, N, A)` float32 logits of the worlds' last observations, `(B, N)` bool alive."""
-        obs = [team_observation(w, *w.last_observation) for w in worlds]
-        # The worlds' grids are channels-last in memory; an MLP encoder flattens `(C, V, V)`
-        # rows, so the batch is laid out that way here, where numpy's copy is 2-3x faster than
-        # the strided copy torch's flatten would make (measured on crowded III).
-        # (Mapper's modules have no `actor_encoder`: any layout gives the same values.)
-        encoder = getattr(self.module, "actor_encoder", None)
-        channels_last = bool(getattr(encoder, "channels_last", False))
-        batch = {k: torch.from_numpy(_stack([o[k] for o in obs], channels_last)) for k in obs[0]}
-        with torch.no_grad():
-            logits = self.module.actor_logits(batch).numpy()
-        return logits, batch["alive"].numpy() > 0.5
+        return self.actor(worlds)
 
     def _choose(
         self,
@@ -138,11 +137,15 @@ class CheckpointPolicy:
     ) -> np.ndarray:
         """`(B, N)` actions: greedy (`uniforms` None) or sampled by `(B, N)` uniforms."""
         self.check(worlds[0])  # the worlds of one call share one config
-        return decide(worlds, self._logits, uniforms, priorities, self.shield)
+        # The lean pass rounds differently from the module: its close calls are made again
+        # from the module's own forward of the world (float32 only; bf16 is its own numbers).
+        exact = self.actor.reference if self.actor.lean and self.precision == "fp32" else None
+        return decide(worlds, self._logits, uniforms, priorities, self.shield, exact)
 
     def __getstate__(self) -> dict[str, Any]:
         # A copy (a worker process of `evaluate`) loads the module again from its folder.
-        state = {k: v for k, v in self.__dict__.items() if k not in ("module", "generator")}
+        skip = ("module", "generator", "actor")
+        state = {k: v for k, v in self.__dict__.items() if k not in skip}
         state["generator_state"] = self.generator.get_state().numpy()  # not via shared memory
         return state
 
@@ -152,13 +155,6 @@ class CheckpointPolicy:
         self.__dict__.update(state)
         # The same checks and warning filter as in the parent process.
         self.module, _ = load_module(self.module_dir)
+        self.actor = ActorPass(self.module, self.precision)
         self.generator = torch.Generator()
         self.generator.set_state(torch.from_numpy(generator_state))
-
-
-def _stack(arrays: list[np.ndarray], keep_layout: bool) -> np.ndarray:
-    """`arrays` stacked on a new leading axis, in their memory layout or C-contiguous."""
-    if keep_layout:
-        return np.stack(arrays)
-    out = np.empty((len(arrays), *arrays[0].shape), dtype=arrays[0].dtype)
-    return np.stack(arrays, out=out)

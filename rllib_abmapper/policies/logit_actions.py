@@ -75,6 +75,7 @@ def decide(
     uniforms: np.ndarray | None,
     priorities: np.ndarray | None,
     shield: str,
+    exact_of: LogitsFn | None = None,
 ) -> np.ndarray:
     """`(B, N)` actions of a learned actor for `B` worlds, through `shield`.
 
@@ -85,6 +86,8 @@ def decide(
         priorities: `(B, N)` uniforms of the shield (yielding priorities, PIBT's tie-breaks);
             unused with `shield="none"`.
         shield: one of `policies.shielding.SHIELDS`.
+        exact_of: the actor whose one-world logits every decision must agree with, when
+            `logits_of` only approximates it (a leaner pass); None: `logits_of` itself.
 
     Returns:
         `(B, N)` int64 actions, world `b`'s those of its own forward (a decision, or with PIBT
@@ -94,11 +97,11 @@ def decide(
     actions, unsure = choose_actions(logits, uniforms, alive)
     if shield == "pibt":
         unsure |= _order_close(logits, alive)
-    if len(worlds) > 1:
+    if len(worlds) > 1 or exact_of is not None:
         # A decision this close to flipping is made again from the world's own forward,
         # the one-world computation, so batching never changes an action.
         for b in np.flatnonzero(unsure):
-            one, _ = logits_of([worlds[b]])
+            one, _ = (exact_of or logits_of)([worlds[b]])
             u = None if uniforms is None else uniforms[b : b + 1]
             actions[b] = choose_actions(one, u, alive[b : b + 1])[0][0]
             logits[b] = one[0]

@@ -1,0 +1,241 @@
+"""A leaner forward of an AB-Mapper actor for evaluation: the module's logits, fewer copies and ops.
+
+`CheckpointPolicy` calls the module's `actor_logits` once per env step for `B` worlds. At 175
+agents most of that forward is not arithmetic (measured on crowded III, 16 worlds): a strided copy
+of the whole `(B, N, C, V, V)` grid, the move mask's gather over the full window, BicNet's gathers
+and scatter of `(B, N, H)` features, float conversions of positions and alive flags. `ActorPass`
+computes the same network from the worlds' arrays directly:
+
+* the `mlp` encoder's first layer reads each world's grid in the memory layout the world writes
+  it, `(N, V, V, C)`, against a column-permuted copy of its weight, so stacking is a plain copy
+  into a preallocated buffer instead of a transpose (the same products, summed in another order:
+  logits equal the module's within float rounding, about 1e-7);
+* the move mask reads the 3 x 3 centre of the windows only (all the cells it looks at);
+* BicNet's sequences are gathered and scattered back as rows (`index_select`), its two GRU
+  directions called on exactly the inputs the module gives them;
+* the critic never runs (it is not built for inference), nothing keeps autograd state.
+
+The policy acts from these logits and makes any decision within `DECISION_MARGIN` of another
+again from the module's own `actor_logits` of that world alone (`logit_actions.decide`), so its
+actions are those of the module. Modules other than `ABMapperTorchRLModule` (Mapper's per-agent
+networks) go through `actor_logits` unchanged.
+
+`precision="bf16"` (opt-in) runs the actor encoder under `torch.autocast("cpu", bfloat16)`:
+faster matrix products on CPUs with AMX or AVX-512 BF16, but logits change by about 1e-2, so
+actions differ from the float32 module's (and may differ with the batch size).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from contextlib import nullcontext
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
+from rllib_abmapper.models.agent_order import sequence_order
+from rllib_abmapper.models.move_mask import BLOCKED_LOGIT, BlockedMoveMask, build_move_mask
+from rllib_abmapper.team_form import ALIVE, GRID, team_observation
+
+__all__ = ["PRECISIONS", "ActorPass", "check_precision"]
+
+#: Allowed values of `CheckpointPolicy(precision=)` and `abmapper evaluate --precision`.
+PRECISIONS = ("fp32", "bf16")
+
+
+def check_precision(precision: str) -> str:
+    """`precision` if it is one of `PRECISIONS`, else `ConfigError` naming the allowed values."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"--precision: {precision!r}; allowed: {', '.join(PRECISIONS)}")
+    return precision
+
+
+def _is_abmapper(module: nn.Module) -> bool:
+    # Duck-typed (the algorithms package imports Ray): a shared encoder, BicNet and a head.
+    return all(hasattr(module, name) for name in ("actor_encoder", "bicnet", "pi", "move_mask"))
+
+
+class ActorPass:
+    """`(B, N, A)` logits of an actor for `B` worlds (module docstring).
+
+    Args:
+        module: a loaded team RLModule (`checkpoints.load_module`), in eval mode.
+        precision: `"fp32"` (the module's numbers) or `"bf16"` (the encoder under autocast).
+    """
+
+    def __init__(self, module: nn.Module, precision: str = "fp32"):
+        self.module = module
+        self.precision = check_precision(precision)
+        self.lean = _is_abmapper(module)
+        self._buffers: dict[tuple[int, ...], np.ndarray] = {}
+        self._first: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._mask: BlockedMoveMask | None = None
+        self._both: nn.Module | None = None
+        if not self.lean:
+            return
+        encoder = module.actor_encoder
+        first = encoder.trunk[1] if not encoder.channels_last else None
+        if isinstance(first, nn.Linear):
+            # (out, C * V * V) -> (out, V * V * C): the columns in the worlds' memory order.
+            c, v = module.observation_space[GRID].shape[1:3]
+            weight = first.weight.detach().reshape(-1, c, v, v).permute(0, 2, 3, 1)
+            self._first = (weight.reshape(weight.shape[0], -1).t().contiguous(), first.bias)
+        if module.bicnet.kind != "none":
+            self._both = _fused_directions(module.bicnet.rnn, module.bicnet.rnn_backward)
+        mask = module.move_mask
+        if mask is not None:
+            # The same rule on the 3 x 3 centre: every cell a move reaches or passes.
+            channels = module.observation_space[GRID].shape[1]
+            corners = "forbid" if mask.forbid_corners else "cut"
+            self._mask = build_move_mask(mask.mode, channels, 3, module.num_actions, corners)
+
+    def _autocast(self) -> Any:
+        if self.precision == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return nullcontext()
+
+    def __call__(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
+        """`(B, N, A)` float32 logits of the worlds' last observations, `(B, N)` bool alive."""
+        with torch.inference_mode():
+            if not self.lean:
+                return self._reference(worlds)
+            return self._lean(worlds)
+
+    def reference(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
+        """The same from the module's own `actor_logits` (what every decision must agree with)."""
+        with torch.inference_mode():
+            return self._reference(worlds)
+
+    def _reference(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
+        obs = [team_observation(w, *w.last_observation) for w in worlds]
+        # The worlds' grids are channels-last in memory; an MLP encoder flattens `(C, V, V)`
+        # rows, so the batch is laid out that way here, where numpy's copy is 2-3x faster than
+        # the strided copy torch's flatten would make (measured on crowded III).
+        # (Mapper's modules have no `actor_encoder`: any layout gives the same values.)
+        encoder = getattr(self.module, "actor_encoder", None)
+        channels_last = bool(getattr(encoder, "channels_last", False))
+        batch = {k: torch.from_numpy(_stack([o[k] for o in obs], channels_last)) for k in obs[0]}
+        if self.precision == "bf16" and not self.lean:
+            with self._autocast():
+                logits = self.module.actor_logits(batch)
+        else:
+            logits = self.module.actor_logits(batch)
+        return logits.float().numpy(), batch[ALIVE].numpy() > 0.5
+
+    def _buffer(self, shape: tuple[int, ...]) -> np.ndarray:
+        # One float32 buffer per batch shape, reused every step (no allocation, no page faults).
+        buf = self._buffers.get(shape)
+        if buf is None:
+            buf = self._buffers[shape] = np.empty(shape, np.float32)
+        return buf
+
+    def _lean(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
+        module = self.module
+        grids = [_cells_last(w.last_observation[0]) for w in worlds]  # (N, V, V, C) each
+        b = len(worlds)
+        n, v, _, c = grids[0].shape
+        cells = np.stack(grids, out=self._buffer((b, n, v, v, c)))  # a copy, no transpose
+        vector = np.stack([w.last_observation[1] for w in worlds]).astype(np.float32, copy=False)
+        alive = np.stack([w.status == ACTIVE for w in worlds])  # (B, N) bool
+        alive_t = torch.from_numpy(alive)
+        features = self._encode(torch.from_numpy(cells), torch.from_numpy(vector))  # (B, N, H)
+        messages = self._messages(features, alive_t, worlds)
+        logits = module.pi(torch.cat([features, messages], dim=-1))  # (B, N, A)
+        if self._mask is not None:
+            r = v // 2
+            centre = np.ascontiguousarray(
+                cells[:, :, r - 1 : r + 2, r - 1 : r + 2].transpose(0, 1, 4, 2, 3)
+            )
+            logits = logits.masked_fill(self._mask.blocked(torch.from_numpy(centre)), BLOCKED_LOGIT)
+        return logits.numpy(), alive
+
+    def _encode(self, cells: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        """`(B, N, V, V, C)` windows, `(B, N, D)` vectors -> `(B, N, H)` float32 features."""
+        encoder = self.module.actor_encoder
+        b, n = cells.shape[:2]
+        with self._autocast():
+            if self._first is not None:
+                weight, bias = self._first
+                hidden = torch.relu(torch.addmm(bias, cells.reshape(b * n, -1), weight))
+                g = encoder.grid_fc(hidden)
+                out = encoder.out(torch.cat([g, encoder.vector_fc(vector.reshape(b * n, -1))], -1))
+                features = out.reshape(b, n, -1)
+            else:  # convolutions: the module's encoder on `(B, N, C, V, V)` channels-last
+                features = encoder.encode_agents(cells.permute(0, 1, 4, 2, 3), vector)
+        return features.float()
+
+    def _messages(
+        self, features: torch.Tensor, alive: torch.Tensor, worlds: Sequence[GridWorld]
+    ) -> torch.Tensor:
+        """BicNet's `(B, N, 2 * hidden)` messages, the module's computation with row gathers."""
+        bicnet = self.module.bicnet
+        b, n, h = features.shape
+        if bicnet.kind == "none":
+            return bicnet(features, alive, None)
+        positions = None
+        if bicnet.order != "index":
+            positions = torch.from_numpy(np.stack([w.positions for w in worlds]))
+        perm = sequence_order(bicnet.order, positions, alive)  # (B, N) agent at each slot
+        lengths = alive.sum(dim=1, keepdim=True)
+        slots = torch.arange(n).expand(b, n)
+        rev = torch.where(slots < lengths, lengths - 1 - slots, slots)  # (B, N), an involution
+        offset = (torch.arange(b) * n).unsqueeze(1)  # row b's first row in (B * N, ...)
+        flat = features.reshape(b * n, h)
+        seq_rows = (perm + offset).reshape(-1)
+        rev_rows = (torch.gather(perm, 1, rev) + offset).reshape(-1)
+        seq = flat.index_select(0, seq_rows).reshape(b, n, h)
+        reverse = flat.index_select(0, rev_rows).reshape(b, n, h)
+        both, _ = self._both(torch.cat([seq, reverse], dim=-1))  # (B, N, 2 * hidden)
+        hid = both.shape[-1] // 2
+        forward_out, backward_out = both[..., :hid], both[..., hid:]
+        # Agent i sits at slot inv[i]; its backward message at slot rev[inv[i]] of that pass.
+        inv = torch.argsort(perm, dim=1)
+        fwd = forward_out.reshape(b * n, hid).index_select(0, (inv + offset).reshape(-1))
+        bwd_slots = torch.gather(rev, 1, inv) + offset
+        bwd = backward_out.reshape(b * n, hid).index_select(0, bwd_slots.reshape(-1))
+        out = torch.cat([fwd, bwd], dim=-1).reshape(b, n, 2 * hid)
+        return out * alive.unsqueeze(-1)
+
+
+def _fused_directions(forward: nn.Module, backward: nn.Module) -> nn.Module:
+    """One recurrent net of twice the width that runs two nets of one kind side by side.
+
+    Its input is `[x_forward, x_backward]` `(B, T, 2 * H)` and its state `[h_forward,
+    h_backward]`: every weight matrix is block-diagonal, gate by gate, so no entry of one
+    direction reaches the other (its products with the other's entries are exact zeros). One
+    sequential loop of `T` steps instead of two; the sums are blocked differently, so outputs
+    equal the two nets' within float rounding.
+    """
+    h, r = forward.input_size, forward.hidden_size
+    fused = type(forward)(2 * h, 2 * r, batch_first=True)
+    gates = forward.weight_ih_l0.shape[0] // r  # 3 for a GRU, 4 for an LSTM
+    with torch.no_grad():
+        for name, param in fused.named_parameters():
+            param.zero_()
+            width = h if name.startswith("weight_ih") else r
+            for k in range(gates):
+                for d, net in enumerate((forward, backward)):
+                    src = getattr(net, name)[k * r : (k + 1) * r]
+                    rows = slice(k * 2 * r + d * r, k * 2 * r + (d + 1) * r)
+                    if param.dim() == 1:
+                        param[rows] = src
+                    else:
+                        param[rows, d * width : (d + 1) * width] = src
+    return fused.eval()
+
+
+def _cells_last(grid: np.ndarray) -> np.ndarray:
+    """`(N, C, V, V)` -> `(N, V, V, C)`, a view when the world writes channels last (it does)."""
+    return grid.transpose(0, 2, 3, 1)
+
+
+def _stack(arrays: list[np.ndarray], keep_layout: bool) -> np.ndarray:
+    """`arrays` stacked on a new leading axis, in their memory layout or C-contiguous."""
+    if keep_layout:
+        return np.stack(arrays)
+    out = np.empty((len(arrays), *arrays[0].shape), dtype=arrays[0].dtype)
+    return np.stack(arrays, out=out)
