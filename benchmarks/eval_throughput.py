@@ -40,8 +40,8 @@ import torch
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
 from rllib_abmapper.multi_agent_envs import team_observation
-from rllib_abmapper.policies.actor_pass import PRECISIONS
 from rllib_abmapper.policies.checkpoint import CheckpointPolicy
+from rllib_abmapper.policies.precision import PRECISIONS
 
 
 def pre_batching_act(policy: CheckpointPolicy, world: GridWorld) -> np.ndarray:

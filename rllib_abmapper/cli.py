@@ -45,6 +45,7 @@ from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.rendering import render_ascii, write_gif
 from rllib_abmapper.evaluation import FrameRecorder, RandomPolicy, evaluate, run_episode
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
+from rllib_abmapper.policies.precision import PRECISIONS
 from rllib_abmapper.policies.shielding import SHIELDS
 
 POLICIES = ("lra_star", "lra_star_no_yield", "random")
@@ -72,7 +73,11 @@ def _make_policy(args: argparse.Namespace) -> Any:
         from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
         return CheckpointPolicy(
-            args.checkpoint, greedy=bool(args.greedy), seed=seed, shield=shield or "none"
+            args.checkpoint,
+            greedy=bool(args.greedy),
+            seed=seed,
+            shield=shield or "none",
+            precision=getattr(args, "precision", None) or "fp32",
         )
     if args.exported:
         from rllib_abmapper.policies.exported import ExportedPolicy
@@ -111,6 +116,12 @@ def _check_policy_args(args: argparse.Namespace) -> None:
         raise ConfigError(
             f"{flag}: for a CHECKPOINT or --exported only; without one, --policy picks a "
             f"classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
+        )
+    precision = getattr(args, "precision", None)
+    if precision not in (None, "fp32") and not args.checkpoint:
+        raise ConfigError(
+            f"--precision {precision}: for a CHECKPOINT only (an --exported actor and the "
+            "classical policies run in their own precision)"
         )
     args.policy = None if learned else args.policy or "lra_star"
     if args.shield not in (None, "none") and args.policy in ("lra_star_no_yield", "random"):
@@ -260,7 +271,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         shield = {None: "", "none": "", "yield": ", yielding"}.get(args.shield, ", pibt shield")
         label = (
             f"{'checkpoint ' + args.checkpoint if args.checkpoint else 'exported ' + args.exported}"
-            f" ({'greedy' if args.greedy else 'sampled'} actions{shield})"
+            f" ({'greedy' if args.greedy else 'sampled'} actions{shield}"
+            f"{', bf16' if args.precision == 'bf16' else ''})"
         )
     out = on_episode = None
     if args.json:
@@ -676,6 +688,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int_range(1),
         default=16,
         help="worlds stepped side by side per process, one policy call per step for all (16)",
+    )
+    ev.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        help="a CHECKPOINT's actor: fp32 (default: the module's actions) or bf16 (its encoder "
+        "in bfloat16: faster on CPUs with AMX, actions not identical to fp32's)",
     )
     ev.add_argument("--gif", help="also write a GIF of the first episode here")
     ev.add_argument("--cell-px", type=int_range(1, MAX_CELL_PX), default=8, help=CELL_PX_HELP)

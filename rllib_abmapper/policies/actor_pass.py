@@ -35,23 +35,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import ACTIVE, GridWorld
 from rllib_abmapper.models.agent_order import sequence_order
 from rllib_abmapper.models.move_mask import BLOCKED_LOGIT, BlockedMoveMask, build_move_mask
+from rllib_abmapper.policies.precision import check_precision
 from rllib_abmapper.team_form import ALIVE, GRID, team_observation
 
-__all__ = ["PRECISIONS", "ActorPass", "check_precision"]
-
-#: Allowed values of `CheckpointPolicy(precision=)` and `abmapper evaluate --precision`.
-PRECISIONS = ("fp32", "bf16")
-
-
-def check_precision(precision: str) -> str:
-    """`precision` if it is one of `PRECISIONS`, else `ConfigError` naming the allowed values."""
-    if precision not in PRECISIONS:
-        raise ConfigError(f"--precision: {precision!r}; allowed: {', '.join(PRECISIONS)}")
-    return precision
+__all__ = ["ActorPass"]
 
 
 def _is_abmapper(module: nn.Module) -> bool:

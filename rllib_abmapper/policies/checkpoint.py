@@ -19,8 +19,9 @@ from rllib_abmapper.checkpoints import MODULE_ID, find_module_dir, load_module
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.policies import episode_generators
-from rllib_abmapper.policies.actor_pass import ActorPass, check_precision
+from rllib_abmapper.policies.actor_pass import ActorPass
 from rllib_abmapper.policies.logit_actions import DECISION_MARGIN, choose_actions, decide
+from rllib_abmapper.policies.precision import check_precision
 from rllib_abmapper.policies.shielding import check_shield
 from rllib_abmapper.team_form import GRID, VECTOR
 
