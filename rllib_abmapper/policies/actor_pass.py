@@ -62,6 +62,7 @@ class ActorPass:
         self.precision = check_precision(precision)
         self.lean = _is_abmapper(module)
         self._buffers: dict[tuple[int, ...], np.ndarray] = {}
+        self._tensors: dict[tuple[int, ...], torch.Tensor] = {}
         self._first: tuple[torch.Tensor, torch.Tensor] | None = None
         self._mask: BlockedMoveMask | None = None
         self._both: nn.Module | None = None
@@ -73,7 +74,11 @@ class ActorPass:
             # (out, C * V * V) -> (out, V * V * C): the columns in the worlds' memory order.
             c, v = module.observation_space[GRID].shape[1:3]
             weight = first.weight.detach().reshape(-1, c, v, v).permute(0, 2, 3, 1)
-            self._first = (weight.reshape(weight.shape[0], -1).t().contiguous(), first.bias)
+            weight = weight.reshape(weight.shape[0], -1).t().contiguous()
+            bias = first.bias.detach()
+            if self.precision == "bf16":
+                weight, bias = weight.to(torch.bfloat16), bias.to(torch.bfloat16)
+            self._first = (weight, bias)
         if module.bicnet.kind != "none":
             self._both = _fused_directions(module.bicnet.rnn, module.bicnet.rnn_backward)
         mask = module.move_mask
@@ -125,38 +130,52 @@ class ActorPass:
 
     def _lean(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
         module = self.module
-        grids = [_cells_last(w.last_observation[0]) for w in worlds]  # (N, V, V, C) each
-        b = len(worlds)
-        n, v, _, c = grids[0].shape
-        cells = np.stack(grids, out=self._buffer((b, n, v, v, c)))  # a copy, no transpose
+        grids = [w.last_observation[0] for w in worlds]  # (N, C, V, V) each
         vector = np.stack([w.last_observation[1] for w in worlds]).astype(np.float32, copy=False)
         alive = np.stack([w.status == ACTIVE for w in worlds])  # (B, N) bool
         alive_t = torch.from_numpy(alive)
-        features = self._encode(torch.from_numpy(cells), torch.from_numpy(vector))  # (B, N, H)
+        features = self._encode(grids, torch.from_numpy(vector))  # (B, N, H)
         messages = self._messages(features, alive_t, worlds)
         logits = module.pi(torch.cat([features, messages], dim=-1))  # (B, N, A)
         if self._mask is not None:
-            r = v // 2
-            centre = np.ascontiguousarray(
-                cells[:, :, r - 1 : r + 2, r - 1 : r + 2].transpose(0, 1, 4, 2, 3)
-            )
+            r = grids[0].shape[-1] // 2
+            centre = np.stack([g[:, :, r - 1 : r + 2, r - 1 : r + 2] for g in grids])
             logits = logits.masked_fill(self._mask.blocked(torch.from_numpy(centre)), BLOCKED_LOGIT)
         return logits.numpy(), alive
 
-    def _encode(self, cells: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
-        """`(B, N, V, V, C)` windows, `(B, N, D)` vectors -> `(B, N, H)` float32 features."""
+    def _cells(self, grids: list[np.ndarray]) -> torch.Tensor:
+        """`(B * N, V * V * C)`: the windows in the worlds' memory order, one copy into a buffer.
+
+        In bf16 the copy is the conversion (no float32 batch is made).
+        """
+        cells = [torch.from_numpy(_cells_last(g)) for g in grids]  # (N, V, V, C) views
+        shape = (len(cells), *cells[0].shape)
+        if self.precision == "fp32" and cells[0].dtype == torch.float32:
+            out = torch.from_numpy(np.stack([c.numpy() for c in cells], out=self._buffer(shape)))
+        else:
+            out = self._tensors.get(shape)
+            if out is None:
+                dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+                out = self._tensors[shape] = torch.empty(shape, dtype=dtype)
+            for dst, src in zip(out, cells, strict=True):
+                dst.copy_(src)
+        return out.reshape(shape[0] * shape[1], -1)
+
+    def _encode(self, grids: list[np.ndarray], vector: torch.Tensor) -> torch.Tensor:
+        """`B` `(N, C, V, V)` windows, `(B, N, D)` vectors -> `(B, N, H)` float32 features."""
         encoder = self.module.actor_encoder
-        b, n = cells.shape[:2]
-        with self._autocast():
-            if self._first is not None:
-                weight, bias = self._first
-                hidden = torch.relu(torch.addmm(bias, cells.reshape(b * n, -1), weight))
-                g = encoder.grid_fc(hidden)
-                out = encoder.out(torch.cat([g, encoder.vector_fc(vector.reshape(b * n, -1))], -1))
-                features = out.reshape(b, n, -1)
-            else:  # convolutions: the module's encoder on `(B, N, C, V, V)` channels-last
-                features = encoder.encode_agents(cells.permute(0, 1, 4, 2, 3), vector)
-        return features.float()
+        b, n = vector.shape[:2]
+        if self._first is None:  # convolutions: the module's encoder, channels-last input
+            batch = torch.from_numpy(np.stack(grids))
+            with self._autocast():
+                return encoder.encode_agents(batch, vector).float()
+        weight, bias = self._first
+        # The first layer holds nearly all the products (1125 x 128 per agent): in bf16 it
+        # alone runs in bfloat16 (AMX), its output back in float32 for everything after it.
+        hidden = torch.relu(torch.addmm(bias, self._cells(grids), weight).float())
+        g = encoder.grid_fc(hidden)
+        out = encoder.out(torch.cat([g, encoder.vector_fc(vector.reshape(b * n, -1))], -1))
+        return out.reshape(b, n, -1)
 
     def _messages(
         self, features: torch.Tensor, alive: torch.Tensor, worlds: Sequence[GridWorld]
