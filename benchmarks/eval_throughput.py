@@ -118,6 +118,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoints", nargs="+", metavar="SCENARIO=CHECKPOINT")
     parser.add_argument("--episodes", type=int, default=8, help="episodes per timing")
+    parser.add_argument(
+        "--baseline-episodes", type=int, help="episodes of the one-world loop (--episodes)"
+    )
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 32])
     parser.add_argument("--workers", type=int, default=1)
@@ -146,7 +149,8 @@ def main() -> None:
         one_world_rate(env_config, policy, 1)  # warm-up: module, distance fields, allocator
         rates: dict[str, list[tuple[float, float]]] = {"one-world": []}
         for _ in range(args.repeats):
-            rates["one-world"].append(one_world_rate(env_config, policy, args.episodes))
+            episodes = args.baseline_episodes or args.episodes  # its first episodes: the same rate
+            rates["one-world"].append(one_world_rate(env_config, policy, episodes))
             for b in args.batch_sizes:
                 for label, batched in policies.items():
                     name = f"batched {b} {label}"
