@@ -23,7 +23,8 @@ and after each scenario. Any checkpoint of
 
 `--forward-only`: instead, the forward alone (no env step, no decisions) per world-step, in ms,
 on B worlds taken mid-episode: the module's `actor_logits` against the lean pass at each
-precision, alternating, the median of `--repeats` x 10 calls.
+precision, alternating, the median of `--repeats` x 10 calls, per wall and per CPU second
+(ratio: the module's CPU time over the pass's).
 """
 
 from __future__ import annotations
@@ -97,16 +98,17 @@ def forward_only(scenario: str, path: str, batch_sizes: list[int], repeats: int)
             worlds.append(world)
         calls = {"module actor_logits": passes["fp32"].reference}
         calls.update({f"lean {p}": passes[p] for p in PRECISIONS})
-        times: dict[str, list[float]] = {name: [] for name in calls}
+        times: dict[str, list[tuple[float, float]]] = {name: [] for name in calls}
         for _ in range(repeats * 10):
             for name, call in calls.items():
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 call(worlds)
-                times[name].append((time.perf_counter() - start) * 1e3 / b)
-        base = statistics.median(times["module actor_logits"])
+                wall = (time.perf_counter() - start) * 1e3 / b
+                times[name].append((wall, (time.process_time() - cpu) * 1e3 / b))
+        base = statistics.median(t[1] for t in times["module actor_logits"])
         for name, values in times.items():
-            ms = statistics.median(values)
-            print(f"  B={b:<3} {name:<22}{ms:>8.3f} ms{base / ms:>7.2f}x")
+            wall, cpu = (statistics.median(t[i] for t in values) for i in (0, 1))
+            print(f"  B={b:<3} {name:<22}{wall:>8.3f} ms wall{cpu:>8.3f} ms CPU{base / cpu:>7.2f}x")
     print(f"  after: {load()}", flush=True)
 
 
