@@ -11,8 +11,9 @@ computes the same network from the worlds' arrays directly:
   into a preallocated buffer instead of a transpose (the same products, summed in another order:
   logits equal the module's within float rounding, about 1e-7);
 * the move mask reads the 3 x 3 centre of the windows only (all the cells it looks at);
-* BicNet's sequences are gathered and scattered back as rows (`index_select`), its two GRU
-  directions called on exactly the inputs the module gives them;
+* BicNet's sequences are gathered and put back as rows (`index_select`), and its two
+  directions run as one recurrent net of twice the width (`_fused_directions`): one sequential
+  loop over the agents instead of two;
 * the critic never runs (it is not built for inference), nothing keeps autograd state.
 
 The policy acts from these logits and makes any decision within `DECISION_MARGIN` of another
@@ -20,9 +21,10 @@ again from the module's own `actor_logits` of that world alone (`logit_actions.d
 actions are those of the module. Modules other than `ABMapperTorchRLModule` (Mapper's per-agent
 networks) go through `actor_logits` unchanged.
 
-`precision="bf16"` (opt-in) runs the actor encoder under `torch.autocast("cpu", bfloat16)`:
-faster matrix products on CPUs with AMX or AVX-512 BF16, but logits change by about 1e-2, so
-actions differ from the float32 module's (and may differ with the batch size).
+`precision="bf16"` (opt-in) computes the `mlp` encoder's first layer, nearly all the network's
+products, in bfloat16 (other encoders and Mapper's modules: under `torch.autocast`): faster on
+CPUs with AMX or AVX-512 BF16, but logits move (by up to 4e-4 measured on crowded III), so
+actions are not the float32 module's, and nothing keeps them from changing with the batch size.
 """
 
 from __future__ import annotations
@@ -54,15 +56,14 @@ class ActorPass:
 
     Args:
         module: a loaded team RLModule (`checkpoints.load_module`), in eval mode.
-        precision: `"fp32"` (the module's numbers) or `"bf16"` (the encoder under autocast).
+        precision: `"fp32"` (the module's numbers) or `"bf16"` (module docstring).
     """
 
     def __init__(self, module: nn.Module, precision: str = "fp32"):
         self.module = module
         self.precision = check_precision(precision)
         self.lean = _is_abmapper(module)
-        self._buffers: dict[tuple[int, ...], np.ndarray] = {}
-        self._tensors: dict[tuple[int, ...], torch.Tensor] = {}
+        self._buffers: dict[tuple[Any, ...], torch.Tensor] = {}
         self._first: tuple[torch.Tensor, torch.Tensor] | None = None
         self._mask: BlockedMoveMask | None = None
         self._both: nn.Module | None = None
@@ -121,12 +122,14 @@ class ActorPass:
             logits = self.module.actor_logits(batch)
         return logits.float().numpy(), batch[ALIVE].numpy() > 0.5
 
-    def _buffer(self, shape: tuple[int, ...]) -> np.ndarray:
-        # One float32 buffer per batch shape, reused every step (no allocation, no page faults).
-        buf = self._buffers.get(shape)
-        if buf is None:
-            buf = self._buffers[shape] = np.empty(shape, np.float32)
-        return buf
+    def _buffer(self, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+        # One buffer per world shape and dtype, reused every step (no allocation, no page
+        # faults); a batch that thins out at the end of an evaluation takes its first rows.
+        key = (shape[1:], dtype)
+        buf = self._buffers.get(key)
+        if buf is None or buf.shape[0] < shape[0]:
+            buf = self._buffers[key] = torch.empty(shape, dtype=dtype)
+        return buf[: shape[0]]
 
     def _lean(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
         module = self.module
@@ -148,17 +151,14 @@ class ActorPass:
 
         In bf16 the copy is the conversion (no float32 batch is made).
         """
-        cells = [torch.from_numpy(_cells_last(g)) for g in grids]  # (N, V, V, C) views
+        cells = [_cells_last(g) for g in grids]  # (N, V, V, C) views
         shape = (len(cells), *cells[0].shape)
-        if self.precision == "fp32" and cells[0].dtype == torch.float32:
-            out = torch.from_numpy(np.stack([c.numpy() for c in cells], out=self._buffer(shape)))
-        else:
-            out = self._tensors.get(shape)
-            if out is None:
-                dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
-                out = self._tensors[shape] = torch.empty(shape, dtype=dtype)
+        out = self._buffer(shape, torch.bfloat16 if self.precision == "bf16" else torch.float32)
+        if out.dtype == torch.float32 and cells[0].dtype == np.float32:
+            np.stack(cells, out=out.numpy())  # numpy's copy: the fastest
+        else:  # the conversion in the same copy
             for dst, src in zip(out, cells, strict=True):
-                dst.copy_(src)
+                dst.copy_(torch.from_numpy(src))
         return out.reshape(shape[0] * shape[1], -1)
 
     def _encode(self, grids: list[np.ndarray], vector: torch.Tensor) -> torch.Tensor:
