@@ -23,7 +23,7 @@ networks) go through `actor_logits` unchanged.
 
 `precision="bf16"` (opt-in) computes the `mlp` encoder's first layer, nearly all the network's
 products, in bfloat16 (other encoders and Mapper's modules: under `torch.autocast`): faster on
-CPUs with AMX or AVX-512 BF16, but logits move (by up to 4e-4 measured on crowded III), so
+CPUs with AMX or AVX-512 BF16, but logits move (by up to 6e-5 measured on crowded III), so
 actions are not the float32 module's, and nothing keeps them from changing with the batch size.
 """
 
