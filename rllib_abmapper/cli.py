@@ -692,8 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--precision",
         choices=PRECISIONS,
-        help="a CHECKPOINT's actor: fp32 (default: the module's actions) or bf16 (its encoder "
-        "in bfloat16: faster on CPUs with AMX, actions not identical to fp32's)",
+        help="a CHECKPOINT's actor: fp32 (default: the module's actions) or bf16 (its "
+        "encoder's first layer in bfloat16: faster on CPUs with AMX, actions not identical "
+        "to fp32's)",
     )
     ev.add_argument("--gif", help="also write a GIF of the first episode here")
     ev.add_argument("--cell-px", type=int_range(1, MAX_CELL_PX), default=8, help=CELL_PX_HELP)

@@ -42,8 +42,9 @@ class CheckpointPolicy:
         shield: `"none"`, `"yield"` or `"pibt"` (`policies.shielding`); when given it replaces
             `yield_to_priority`. PIBT takes each agent's chosen action first, then the others
             by probability.
-        precision: `"fp32"` (default: the module's actions) or `"bf16"` (the actor encoder in
-            bfloat16, faster on CPUs with AMX; actions differ from fp32's: `policies.actor_pass`).
+        precision: `"fp32"` (default: the module's actions) or `"bf16"` (the encoder's first
+            layer in bfloat16, faster on CPUs with AMX; actions differ from fp32's:
+            `policies.actor_pass`).
 
     Raises:
         ConfigError: `precision` or `shield` is not an allowed value.

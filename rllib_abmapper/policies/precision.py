@@ -1,8 +1,8 @@
 """The arithmetic precisions a learned actor can evaluate in (torch-free, for the CLI's checks).
 
-`fp32` is the module's own arithmetic and actions. `bf16` runs the actor's observation encoder
-in bfloat16 (`policies.actor_pass`): faster on CPUs with AMX or AVX-512 BF16, but its logits
-round differently, so its actions are not the fp32 ones (docs/results.md measures how much).
+`fp32` is the module's own arithmetic and actions. `bf16` runs the first layer of the actor's
+observation encoder in bfloat16 (`policies.actor_pass`): faster on CPUs with AMX or AVX-512
+BF16, but its logits round differently, so its actions are not the fp32 ones (docs/results.md measures how much).
 """
 
 from __future__ import annotations
