@@ -9,7 +9,7 @@ computes the same network from the worlds' arrays directly:
 * the `mlp` encoder's first layer reads each world's grid in the memory layout the world writes
   it, `(N, V, V, C)`, against a column-permuted copy of its weight, so stacking is a plain copy
   into a preallocated buffer instead of a transpose (the same products, summed in another order:
-  logits equal the module's within float rounding, about 1e-7);
+  logits equal the module's within float rounding, up to about 5e-7 of their scale);
 * the move mask reads the 3 x 3 centre of the windows only (all the cells it looks at);
 * BicNet's sequences are gathered and put back as rows (`index_select`), and its two
   directions run as one recurrent net of twice the width (`_fused_directions`): one sequential
