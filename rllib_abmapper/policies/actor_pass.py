@@ -1,10 +1,11 @@
 """A leaner forward of an AB-Mapper actor for evaluation: the module's logits, fewer copies and ops.
 
-`CheckpointPolicy` calls the module's `actor_logits` once per env step for `B` worlds. At 175
-agents most of that forward is not arithmetic (measured on crowded III, 16 worlds): a strided copy
-of the whole `(B, N, C, V, V)` grid, the move mask's gather over the full window, BicNet's gathers
-and scatter of `(B, N, H)` features, float conversions of positions and alive flags. `ActorPass`
-computes the same network from the worlds' arrays directly:
+`CheckpointPolicy` calls the module through it once per env step for `B` worlds. Around the
+module's arithmetic, `actor_logits` of a stacked batch pays (measured on crowded III, 16 and 48
+worlds, docs/results.md): a transposing copy of the whole `(B, N, C, V, V)` grid, the move mask's
+gather over the full window, BicNet's gathers and scatter of `(B, N, H)` features and its two
+sequential loops, float conversions of positions and alive flags. `ActorPass` computes the same
+network from the worlds' arrays directly:
 
 * the `mlp` encoder's first layer reads each world's grid in the memory layout the world writes
   it, `(N, V, V, C)`, against a column-permuted copy of its weight, so stacking is a plain copy
