@@ -17,7 +17,7 @@ import numpy as np
 
 from rllib_abmapper.env.distance_fields import DistanceOracle
 from rllib_abmapper.env.grid_map import GridMap
-from rllib_abmapper.env.move_conflicts import crossed, crossing_keys
+from rllib_abmapper.env.move_conflicts import crossed, crossing_keys, step_key_tables
 
 # Extra cost of stepping back onto the previous cell during a local re-plan: discourages
 # two-cell back-and-forth without forbidding it in dead ends.
@@ -67,6 +67,10 @@ class DynamicObstacles:
         # The oracle's move rules (connectivity, diagonal corners) are the obstacles' too.
         self._neighbours = grid_map.neighbours(oracle.connectivity, oracle.diagonal_corners)
         self._components = grid_map.components(oracle.connectivity, oracle.diagonal_corners)
+        # The local re-plan's lookups: each move's cell (0 where blocked, masked by `_open`).
+        self._open = self._neighbours >= 0
+        self._safe = np.where(self._open, self._neighbours, 0)
+        self._key_tables = step_key_tables(grid_map.width)
 
     def reset(
         self,
@@ -88,7 +92,9 @@ class DynamicObstacles:
         """
         m = self.count
         if positions is None:
-            candidates = np.setdiff1d(self.grid_map.free_cells, np.flatnonzero(forbidden_start))
+            # What np.setdiff1d returns (free cells are sorted and distinct), without its sort.
+            free = self.grid_map.free_cells
+            candidates = free[~forbidden_start[free]]
             if candidates.size < m:
                 raise ValueError(
                     f"num_dynamic_obstacles: {m} obstacles do not fit in the "
@@ -96,7 +102,7 @@ class DynamicObstacles:
                 )
             positions = rng.choice(candidates, size=m, replace=False)
         self.pos = np.asarray(positions, dtype=np.int64).copy()
-        self._goal_pool = np.setdiff1d(self.grid_map.free_cells, np.flatnonzero(forbidden_goal))
+        self._goal_pool = self.grid_map.free_cells[~forbidden_goal[self.grid_map.free_cells]]
         self._agent_goals = np.flatnonzero(forbidden_goal)
         self.goal = np.empty(m, dtype=np.int64)
         self.slot = np.zeros(m, dtype=np.int64)
@@ -112,14 +118,15 @@ class DynamicObstacles:
 
     def _draw_goals(self, rng: np.random.Generator, which: np.ndarray) -> None:
         """New random goals for the obstacles in `which`, in their own connected component."""
-        idx = np.flatnonzero(which)
+        idx = drawing = np.flatnonzero(which)
         pool = self._goal_pool
         comp = self._components
         for _ in range(64):  # rejection rounds: all obstacles share a component on most maps
             if idx.size == 0 or pool.size == 0:
                 break
             draw = pool[rng.integers(0, pool.size, size=idx.size)]
-            ok = (comp[draw] == comp[self.pos[idx]]) & (draw != self.pos[idx])
+            here = self.pos[idx]
+            ok = (comp[draw] == comp[here]) & (draw != here)
             self.goal[idx[ok]] = draw[ok]
             idx = idx[~ok]
         # Left after the random rounds: obstacles in small pockets. Search their pocket; an
@@ -128,7 +135,7 @@ class DynamicObstacles:
             options = pool[(comp[pool] == comp[self.pos[i]]) & (pool != self.pos[i])]
             self.goal[i] = rng.choice(options) if options.size else self.pos[i]
         live = np.concatenate([self.goal, self._agent_goals])
-        self.slot[which] = self.oracle.slots(self.goal[which], keep=live, holder=self)
+        self.slot[drawing] = self.oracle.slots(self.goal[drawing], keep=live, holder=self)
 
     def step(self, rng: np.random.Generator, agent_occupied: np.ndarray) -> np.ndarray:
         """Moves every obstacle one step; returns the `(M,)` cells they held before it.
@@ -163,7 +170,7 @@ class DynamicObstacles:
         best = np.full(cells, -1.0)
         np.maximum.at(best, target, priority)
         moving &= priority == best[target]
-        keys = np.where(moving, crossing_keys(self.pos, target, self.grid_map), -1)
+        keys = np.where(moving, self._crossing_keys(target), -1)
         crossing = crossed(keys, keys, cells)
         moving &= ~crossing
         keys[crossing] = -1
@@ -176,17 +183,25 @@ class DynamicObstacles:
         self.pos = target
         return prev
 
+    def _crossing_keys(self, target: np.ndarray) -> np.ndarray:
+        """`(M,)` `crossing_keys` of the moves from `pos` to the neighbour (or own) cells `target`."""
+        if self._key_tables is None:
+            return crossing_keys(self.pos, target, self.grid_map)
+        scale, offset = self._key_tables
+        step = target - self.pos
+        return scale[step] * np.minimum(self.pos, target) + offset[step]
+
     def _local_repair(
         self, rng: np.random.Generator, idx: np.ndarray, occupied: np.ndarray
     ) -> np.ndarray:
         """Best free neighbour (or stay) by distance-to-goal + noise for the obstacles `idx`."""
         here = self.pos[idx]
-        cand = self._neighbours[here]  # (K, A), column 0 = stay
-        valid = cand >= 0
-        safe = np.where(valid, cand, 0)
-        valid[:, 1:] &= ~occupied[safe[:, 1:]]
-        dist = self.oracle.dist[self.slot[idx, None], safe].astype(np.float64)
+        cand = self._safe[here]  # (K, A), column 0 = stay; blocked moves masked by `valid`
+        valid = self._open[here] & ~occupied[cand]
+        valid[:, 0] = True  # staying is always possible (its own cell reads as occupied)
+        dist = self.oracle.dist[self.slot[idx, None], cand].astype(np.float64)
         score = dist + self.agitation * rng.random(cand.shape)
         score += _BACKTRACK_COST * (cand == self.trail[0, idx, None])
         score[~valid] = np.inf
+        # The chosen entry is valid (staying always is), so it is a real neighbour cell.
         return cand[np.arange(idx.size), np.argmin(score, axis=1)]

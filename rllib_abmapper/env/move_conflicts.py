@@ -33,11 +33,48 @@ def crossing_keys(src: np.ndarray, dst: np.ndarray, grid_map: GridMap) -> np.nda
     return np.where(diagonal, block * 2 + (dr == dc), -1)
 
 
+def move_keys(neighbours: np.ndarray, grid_map: GridMap) -> np.ndarray:
+    """`(H*W, A)` the `crossing_keys` of every move of a `GridMap.neighbours` table, -1 if blocked.
+
+    A lookup `move_keys[cell, action]` is what `crossing_keys(cell, neighbours[cell, action])`
+    computes, in one gather instead of a dozen array operations (the step pays it every step).
+    """
+    src = np.broadcast_to(np.arange(neighbours.shape[0])[:, None], neighbours.shape)
+    return crossing_keys(src, np.where(neighbours >= 0, neighbours, src), grid_map)
+
+
+def step_key_tables(width: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Lookups of `crossing_keys` by the flat step `d = dst - src` of a move to a neighbour cell.
+
+    The key of a move is `scale[d] * min(src, dst) + offset[d]`: the 2x2 block of a diagonal is
+    `min(src, dst)` on the main diagonal and one cell left of it on the other, and straight moves
+    and stays get `0 * min - 1 = -1`. Six array operations instead of a dozen, for units that
+    only know their target cell (the dynamic obstacles).
+
+    Args:
+        width: the map's width.
+
+    Returns:
+        `(scale, offset)`, each `(2 * width + 3,)` int64, indexed by `d` (a negative `d` wraps
+        around); None for `width < 3`, where a diagonal and a straight step can share a `d`.
+    """
+    if width < 3:
+        return None
+    size = 2 * width + 3
+    scale = np.zeros(size, dtype=np.int64)
+    offset = np.full(size, -1, dtype=np.int64)
+    for step, off in ((width + 1, 1), (-width - 1, 1), (width - 1, -2), (1 - width, -2)):
+        scale[step], offset[step] = 2, off
+    return scale, offset
+
+
 def crossed(keys: np.ndarray, other_keys: np.ndarray, num_cells: int) -> np.ndarray:
     """`(K,)` bool: which of `keys` are crossed by a move in `other_keys` (-1 entries ignored)."""
-    hits = np.zeros(2 * num_cells, dtype=bool)
-    hits[other_keys[other_keys >= 0]] = True
-    return (keys >= 0) & hits[np.where(keys >= 0, keys ^ 1, 0)]
+    # Two spare slots instead of masking the -1 entries: a -1 in `other_keys` marks the last one,
+    # and a -1 in `keys` reads `-1 ^ 1 = -2`, the one before it, which nothing marks.
+    hits = np.zeros(2 * num_cells + 2, dtype=bool)
+    hits[other_keys] = True
+    return hits[keys ^ 1]
 
 
 def contested(targets: np.ndarray, num_cells: int) -> np.ndarray:
