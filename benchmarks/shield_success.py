@@ -7,7 +7,9 @@
 
 A policy is `lra_star:SHIELD`, `lookahead:SHIELD` (`LookaheadPolicy`: LRA* planning against the
 obstacle forecast), or `greedy:SHIELD` / `sampled:SHIELD` for `--checkpoint`
-(`SHIELD` one of none, yield, pibt). Every policy plays episodes `--seed` + k (50000+, the
+(`SHIELD` one of none, yield, pibt), or `guided:ORDER:PRIORITY[:KEY=VALUE,...]`
+(`policies.guided_pibt.GuidedPIBTPolicy` with `--checkpoint`: LRA* + PIBT whose candidate order
+or priority the learned module sets; e.g. `guided:go_wait:slack:stay_above=0.6`). Every policy plays episodes `--seed` + k (50000+, the
 held-out convention) on every map; the table gives each policy's success rate, mean +- 95%
 interval over all episodes, and its paired difference to the first policy over the same
 episodes. With `--json`, one line per policy and map is written as it is done.
@@ -35,6 +37,15 @@ def make_policy(spec: str, checkpoint: str | None) -> Any:
     kind, _, shield = spec.partition(":")
     if kind == "lra_star":
         return LRAStarPolicy(shield=shield or "yield")
+    if kind == "guided":
+        from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy
+
+        order, _, rest = shield.partition(":")
+        priority, _, options = rest.partition(":")
+        kwargs = {k: float(v) for k, _, v in (o.partition("=") for o in options.split(",") if o)}
+        if "stuck_after" in kwargs:
+            kwargs["stuck_after"] = int(kwargs["stuck_after"])
+        return GuidedPIBTPolicy(checkpoint, order or "lra_star", priority or "slack", **kwargs)
     if kind == "lookahead":
         from rllib_abmapper.policies.lookahead import LookaheadPolicy
 
@@ -95,14 +106,15 @@ def main() -> None:
                 out.write(json.dumps(line) + "\n")
                 out.flush()
             print(
-                f"{spec:<18}{source}  {np.mean(rates):.4f}  ({line['seconds']:.0f} s)", flush=True
+                f"{spec:<30}{source}  {np.mean(rates):.4f}  ({line['seconds']:.0f} s)", flush=True
             )
     first = np.array(success[args.policies[0]])
-    print(f"{'policy':<18}{'success % (95% CI)':>22}{'paired - ' + args.policies[0]:>30}")
+    width = max(18, *(len(p) + 2 for p in args.policies))
+    print(f"{'policy':<{width}}{'success % (95% CI)':>22}{'paired - ' + args.policies[0]:>30}")
     for spec, rates in success.items():
         mean, ci = interval(np.array(rates) * 100)
         diff, dci = interval((np.array(rates) - first) * 100)
-        print(f"{spec:<18}{f'{mean:.2f} +- {ci:.2f}':>22}{f'{diff:+.2f} +- {dci:.2f}':>30}")
+        print(f"{spec:<{width}}{f'{mean:.2f} +- {ci:.2f}':>22}{f'{diff:+.2f} +- {dci:.2f}':>30}")
     print(
         f"{first.size} episodes per policy; load average after: "
         f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"

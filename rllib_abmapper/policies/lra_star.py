@@ -104,12 +104,41 @@ class LRAStarPolicy:
         self, world: GridWorld, rng: np.random.Generator, blocked: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """`(N,)` actions and the updated `(N,)` stay counters (`blocked_steps="own"`)."""
-        gm = world.grid_map
         n = world.num_agents
-        pos = world.cells
-        active = world.active
         if self.blocked_steps == "world":
             blocked = world.waiting
+        score = self.local_scores(world, rng, blocked)
+        if self.shield == "pibt":
+            choice = pibt_team(world, -score, rng.random(n))
+        else:
+            choice = np.where(world.active, np.argmin(score, axis=1), 0)
+        if self.shield == "yield":
+            choice = yield_moves(
+                world.cells, choice, world.neighbours, rng.random(n), world.grid_map
+            )
+        return choice.astype(np.int64), self.count_stays(choice, blocked)
+
+    def count_stays(self, choice: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+        """`(N,)` stay counters after the step's `(N,)` actions (`blocked_steps="own"`)."""
+        if self.blocked_steps == "own":
+            return np.where(choice != 0, 0, blocked + 1)
+        return blocked
+
+    def local_scores(
+        self, world: GridWorld, rng: np.random.Generator, blocked: np.ndarray
+    ) -> np.ndarray:
+        """`(N, A)` float64 scores of the local re-plan, lower preferred, `inf` where refused.
+
+        The hook other policies build on (`policies.guided_pibt`): one draw of `rng` per call.
+
+        Args:
+            world: the world, before its step.
+            rng: the episode's generator (the agitation noise).
+            blocked: `(N,)` steps each agent has been blocked (it widens the noise).
+        """
+        gm = world.grid_map
+        pos = world.cells
+        active = world.active
 
         occupied = np.zeros(gm.num_cells, dtype=bool)
         blocking = active | (world.config.finished_agents == "block")
@@ -135,16 +164,7 @@ class LRAStarPolicy:
         # Staying is the fallback, never preferred to an equally good free move.
         score[:, 0] += 0.25
         score[~valid] = np.inf
-        if self.shield == "pibt":
-            choice = pibt_team(world, -score, rng.random(n))
-        else:
-            choice = np.where(active, np.argmin(score, axis=1), 0)
-        if self.shield == "yield":
-            choice = yield_moves(pos, choice, world.neighbours, rng.random(n), gm)
-
-        if self.blocked_steps == "own":
-            blocked = np.where(choice != 0, 0, blocked + 1)
-        return choice.astype(np.int64), blocked
+        return score
 
     def candidate_costs(self, world: GridWorld, candidates: np.ndarray) -> np.ndarray:
         """`(N, A)` float64 cost of each candidate move: its cell's remaining route distance.

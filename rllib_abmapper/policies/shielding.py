@@ -29,20 +29,28 @@ def check_shield(shield: object, field: str = "shield") -> str:
     return str(shield)
 
 
-def pibt_team(world: GridWorld, preferences: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+def pibt_team(
+    world: GridWorld,
+    preferences: np.ndarray,
+    uniforms: np.ndarray,
+    priority: np.ndarray | None = None,
+) -> np.ndarray:
     """`(N,)` actions of the PIBT shield for the world's current state.
 
     Args:
         world: the world, before its step.
         preferences: `(N, A)` scores per action, higher preferred (`pibt_actions`).
         uniforms: `(N,)` draws in [0, 1) that break ties between equal slacks.
+        priority: optional `(N,)` distinct priorities, higher first, instead of the slack
+            priorities (`uniforms` is then unused).
     """
     active, cells = world.active, world.cells
     blocked = np.zeros(world.grid_map.num_cells, dtype=bool)
     blocked[world.obstacle_cells] = True
     if world.config.finished_agents == "block":
         blocked[cells[~active]] = True
-    priority = slack_priority(world.budget - world.t, world.route_distance(cells), uniforms)
+    if priority is None:
+        priority = slack_priority(world.budget - world.t, world.route_distance(cells), uniforms)
     pushed = obstacle_pushes(cells, world.obstacle_cells, world.obstacle_trail, world.grid_map)
     return pibt_actions(
         cells, preferences, priority, world.neighbours, world.grid_map, blocked, active, pushed
