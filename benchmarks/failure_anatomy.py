@@ -13,7 +13,8 @@ classified (first match):
 * `deadlock`: in its last 10 steps it mostly waited with every route-shortening cell held by an
   active agent that failed too;
 * `active agents`, `finished agents`, `obstacles`: it mostly waited in its last 10 steps with every
-  route-shortening cell held (at the step, or entered at it) by that kind of unit;
+  route-shortening cell held (at the step, or entered at it) by that kind of unit (among the lost
+  steps, `standing` is an obstacle that held the cell at the step and after it: a stand-off);
 * `waited, way free`: it mostly waited although a route-shortening cell was free (LRA*'s
   obstacle extrapolation, the shield's choice, the learned policy);
 * `route too long`: it was mostly moving forward in its last 10 steps: the budget ran out on the
@@ -57,7 +58,7 @@ LABELS = (
     "route too long",
     "other",
 )
-CAUSES = ("obstacle", "finished", "active", "free", "no route", "detour")
+CAUSES = ("obstacle", "standing", "finished", "active", "free", "no route", "detour")
 
 
 class Recorder:
@@ -105,7 +106,9 @@ def step_causes(record: Any, rec: Recorder, failed: np.ndarray) -> dict[int, lis
             finished_now = (record.arrival >= 0) & (record.arrival <= t)
             kinds = []
             for c in cells:
-                if (obstacles[t] == c).any() or (obstacles[t + 1] == c).any():
+                if (obstacles[t] == c).any() and (obstacles[t + 1] == c).any():
+                    kinds.append("standing")  # an obstacle that stays there: a stand-off
+                elif (obstacles[t] == c).any() or (obstacles[t + 1] == c).any():
                     kinds.append("obstacle")
                 elif (agents[t][finished_now] == c).any():
                     kinds.append("finished")
@@ -116,7 +119,8 @@ def step_causes(record: Any, rec: Recorder, failed: np.ndarray) -> dict[int, lis
             if "free" in kinds:
                 causes.append("free")
             else:
-                causes.append(next(k for k in ("obstacle", "finished", "active") if k in kinds))
+                order = ("obstacle", "standing", "finished", "active")
+                causes.append(next(k for k in order if k in kinds))
         out[int(i)] = causes
     return out
 
@@ -142,7 +146,7 @@ def label(i: int, causes: list[str], blockers_failed: bool, record: Any, rec: Re
     d_20 = rec.remaining[max(end - 20, 0)][i] if end else 0.0
     if moved >= 10 and d_end >= d_20:
         return "oscillation"
-    count = Counter(last10)
+    count = Counter("obstacle" if c == "standing" else c for c in last10)
     top, n = count.most_common(1)[0]
     if n <= len(last10) / 2:
         return "other"
@@ -167,8 +171,11 @@ def blockers_failed(record: Any, rec: Recorder, i: int, t_end: int, failed: np.n
     return False
 
 
-def reference_story(plan: Any, i: int, goal_distance: np.ndarray, budget: int) -> dict[str, float]:
-    """Waits, detour moves and the mean time of waiting (share of the budget) of one plan."""
+def reference_story(
+    plan: Any, i: int, goal_distance: np.ndarray, budget: int, visited: np.ndarray
+) -> dict[str, float]:
+    """Waits, detour moves, mean time of waiting (share of the budget) of one agent's plan, and
+    the share of its cells the policy's agent visited too (1: the same way, other timing)."""
     path = plan.paths[: plan.ends[i] + 1, i]
     dist = goal_distance[i, path]
     stays = path[1:] == path[:-1]
@@ -178,6 +185,7 @@ def reference_story(plan: Any, i: int, goal_distance: np.ndarray, budget: int) -
         "waits": int(stays.sum()),
         "detours": int((~stays & ~closer).sum()),
         "wait_at": float(wait_times.mean() / budget) if wait_times.size else np.nan,
+        "same_cells": float(np.isin(np.unique(path), visited).mean()),
     }
 
 
@@ -230,12 +238,13 @@ def main() -> None:
                 for t, c in enumerate(causes):
                     if c != "progress":
                         lost[(c, "early" if t < half else "late")] += 1
-                        if c in ("obstacle", "finished", "active", "free"):
+                        if c in ("obstacle", "standing", "finished", "active", "free"):
                             policy_waits.append(t / record.budgets[i])
                 entry = {"agent": i, "label": name, "reference_reached": bool(plan.reached[i])}
                 if plan.reached[i]:
                     saved[name] += 1
-                    story = reference_story(plan, i, goal_distance, int(record.budgets[i]))
+                    visited = record.agent_cells[:, i]
+                    story = reference_story(plan, i, goal_distance, int(record.budgets[i]), visited)
                     stories[name].append(story)
                     entry.update(story)
                 row["agents"].append(entry)
@@ -249,16 +258,17 @@ def main() -> None:
         f", reference {100 * reference / agents:.2f}% on the same episodes; {n_failed} failed"
     )
     print(
-        f"{'class':<20}{'failed':>8}{'share':>8}{'ref. saves':>12}{'ref waits':>11}{'detours':>9}{'wait at':>9}"
+        f"{'class':<20}{'failed':>8}{'share':>8}{'ref. saves':>12}{'ref waits':>11}{'detours':>9}{'wait at':>9}{'same cells':>11}"
     )
     for name in LABELS:
         s = stories[name]
         w = np.mean([x["waits"] for x in s]) if s else np.nan
         dt = np.mean([x["detours"] for x in s]) if s else np.nan
         at = np.nanmean([x["wait_at"] for x in s]) if s else np.nan
+        same = np.mean([x["same_cells"] for x in s]) if s else np.nan
         share = labels[name] / max(n_failed, 1)
         print(
-            f"{name:<20}{labels[name]:>8}{100 * share:>7.0f}%{saved[name]:>12}{w:>11.1f}{dt:>9.1f}{at:>9.2f}"
+            f"{name:<20}{labels[name]:>8}{100 * share:>7.0f}%{saved[name]:>12}{w:>11.1f}{dt:>9.1f}{at:>9.2f}{same:>11.2f}"
         )
     total = sum(lost.values())
     print(f"lost steps of failed agents: {total} (share early / late half of the budget)")

@@ -100,6 +100,8 @@ class GuidedPIBTPolicy:
         stuck_weight: `stuck`: slack units per further step.
         stay_above: `go_wait`: the actor's stay probability above which an agent waits first.
         confident_above: `confident`: the actor's top probability above which its order is used.
+        agitation: LRA*'s noise width per blocked step (`LRAStarPolicy`).
+        max_agitation: its cap.
     """
 
     def __init__(
@@ -111,6 +113,8 @@ class GuidedPIBTPolicy:
         stuck_weight: float = 1.0,
         stay_above: float = 0.5,
         confident_above: float = 0.9,
+        agitation: float = 0.4,
+        max_agitation: float = 2.5,
     ):
         for name, value, allowed in (("order", order, ORDERS), ("priority", priority, PRIORITIES)):
             if value not in allowed:
@@ -125,7 +129,7 @@ class GuidedPIBTPolicy:
         self.order, self.priority = order, priority
         self.stuck_after, self.stuck_weight = stuck_after, stuck_weight
         self.stay_above, self.confident_above = stay_above, confident_above
-        self.lra = LRAStarPolicy(shield="pibt")
+        self.lra = LRAStarPolicy(agitation, max_agitation, shield="pibt")
         self.needs_module = order != "lra_star" or priority not in ("slack", "stuck")
         self.module: Any = None
         if self.needs_module:
