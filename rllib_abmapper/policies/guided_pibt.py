@@ -30,13 +30,14 @@ from typing import Any
 import numpy as np
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.pibt_shield import slack_priority
 from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.policies.shielding import pibt_team
 
-__all__ = ["ORDERS", "PRIORITIES", "GuidedPIBTPolicy", "stuck_priority"]
+__all__ = ["ORDERS", "PRIORITIES", "GuidedPIBTPolicy", "obstacle_crowding", "stuck_priority"]
 
 #: Whose candidate order PIBT follows (module docstring).
 ORDERS = ("lra_star", "learned", "go_wait", "confident")
@@ -68,6 +69,27 @@ def stuck_priority(
     """
     raise_by = weight * np.maximum(np.asarray(stuck, dtype=np.float64) - after, 0.0)
     return slack_priority(budget_left, remaining, uniforms) + raise_by
+
+
+def obstacle_crowding(grid_map: GridMap, obstacle_cells: np.ndarray, radius: int) -> np.ndarray:
+    """`(H*W,)` number of dynamic obstacles within `radius` (Chebyshev) of each cell.
+
+    A box sum over the occupancy grid by cumulative sums: O(H*W), no loop over obstacles.
+    """
+    h, w = grid_map.height, grid_map.width
+    grid = np.zeros((h + 2 * radius + 1, w + 2 * radius + 1))
+    np.add.at(
+        grid,
+        (
+            grid_map.cell_rows[obstacle_cells] + radius + 1,
+            grid_map.cell_cols[obstacle_cells] + radius + 1,
+        ),
+        1.0,
+    )
+    c = grid.cumsum(0).cumsum(1)
+    k = 2 * radius + 1
+    box = c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]  # (H, W)
+    return box.reshape(-1)
 
 
 def _rank01(values: np.ndarray) -> np.ndarray:
@@ -102,6 +124,9 @@ class GuidedPIBTPolicy:
         confident_above: `confident`: the actor's top probability above which its order is used.
         agitation: LRA*'s noise width per blocked step (`LRAStarPolicy`).
         max_agitation: its cap.
+        crowd_weight: extra cost per dynamic obstacle within `crowd_radius` (Chebyshev) of a
+            move's cell: among equally short ways, the one with fewer obstacles (0: off).
+        crowd_radius: that square's half-width.
     """
 
     def __init__(
@@ -115,6 +140,8 @@ class GuidedPIBTPolicy:
         confident_above: float = 0.9,
         agitation: float = 0.4,
         max_agitation: float = 2.5,
+        crowd_weight: float = 0.0,
+        crowd_radius: int = 2,
     ):
         for name, value, allowed in (("order", order, ORDERS), ("priority", priority, PRIORITIES)):
             if value not in allowed:
@@ -126,6 +153,9 @@ class GuidedPIBTPolicy:
         for name, value in (("stay_above", stay_above), ("confident_above", confident_above)):
             if not 0.0 <= value <= 1.0:
                 raise ConfigError(f"{name}: must be in [0, 1], got {value!r}")
+        if crowd_weight < 0 or crowd_radius < 0:
+            raise ConfigError("crowd_weight and crowd_radius: must be >= 0")
+        self.crowd_weight, self.crowd_radius = crowd_weight, int(crowd_radius)
         self.order, self.priority = order, priority
         self.stuck_after, self.stuck_weight = stuck_after, stuck_weight
         self.stay_above, self.confident_above = stay_above, confident_above
@@ -174,6 +204,10 @@ class GuidedPIBTPolicy:
             rng = state.rngs[0]
             preferences = -self.lra.local_scores(world, rng, state.blocked)
             uniforms = rng.random(n)
+            if self.crowd_weight:
+                cand = world.neighbours[world.cells]
+                crowd = obstacle_crowding(world.grid_map, world.obstacle_cells, self.crowd_radius)
+                preferences = preferences - self.crowd_weight * crowd[np.maximum(cand, 0)]
             probs = q_gap = value = None
             if learned is not None:
                 probs, q_gap, value = (None if x is None else x[b] for x in learned)
