@@ -125,7 +125,8 @@ class GuidedPIBTPolicy:
         agitation: LRA*'s noise width per blocked step (`LRAStarPolicy`).
         max_agitation: its cap.
         crowd_weight: extra cost per dynamic obstacle within `crowd_radius` (Chebyshev) of a
-            move's cell: among equally short ways, the one with fewer obstacles (0: off).
+            move's cell: among equally short ways, the one with fewer obstacles (0: off; it
+            changes LRA*'s scores, so the `learned` order ignores it).
         crowd_radius: that square's half-width.
     """
 

@@ -6,9 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.pibt_shield import slack_priority
 from rllib_abmapper.evaluation import evaluate
-from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy, stuck_priority
+from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy, obstacle_crowding, stuck_priority
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
 WORLD = {"scenario": "crowded_1", "map_seed": 3, "route_planning": "around_finished"}
@@ -49,6 +50,21 @@ def test_stuck_priority_raises_only_agents_stuck_longer_than_after(stuck, after,
     np.testing.assert_allclose(raised - base, weight * np.maximum(stuck - after, 0), atol=1e-9)
 
 
+GRID = GridWorld(WORLD).grid_map
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.sampled_from(GRID.free_cells.tolist()), max_size=40), st.integers(0, 4))
+def test_obstacle_crowding_counts_the_obstacles_in_each_cells_square(obstacles, radius):
+    cells = np.array(obstacles, dtype=np.int64)
+    counts = obstacle_crowding(GRID, cells, radius)
+    rows, cols = GRID.cell_rows, GRID.cell_cols
+    near = (np.abs(rows[:, None] - rows[cells][None]) <= radius) & (
+        np.abs(cols[:, None] - cols[cells][None]) <= radius
+    )
+    np.testing.assert_array_equal(counts, near.sum(1))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [
@@ -57,6 +73,7 @@ def test_stuck_priority_raises_only_agents_stuck_longer_than_after(stuck, after,
         ({"stay_above": 1.5}, "stay_above"),
         ({"confident_above": -0.1}, "confident_above"),
         ({"stuck_after": -1}, "stuck_after"),
+        ({"crowd_weight": -1.0}, "crowd_weight"),
         ({"order": "go_wait"}, "checkpoint"),
         ({"priority": "q_gap"}, "checkpoint"),
     ],
