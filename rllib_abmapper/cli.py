@@ -80,6 +80,10 @@ def _make_policy(args: argparse.Namespace) -> Any:
         return ExportedPolicy(
             args.exported, greedy=bool(args.greedy), seed=seed, shield=shield or "none"
         )
+    if name == "lra_star" and getattr(args, "shield_priority", "slack") == "stuck":
+        from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy
+
+        return GuidedPIBTPolicy(priority="stuck")
     if name == "lra_star":
         return LRAStarPolicy(seed=seed, shield=shield or "yield")
     if name == "lra_star_no_yield":
@@ -113,6 +117,14 @@ def _check_policy_args(args: argparse.Namespace) -> None:
             f"classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
         )
     args.policy = None if learned else args.policy or "lra_star"
+    if getattr(args, "shield_priority", "slack") == "stuck" and (
+        args.shield != "pibt" or args.policy != "lra_star"
+    ):
+        raise ConfigError(
+            "--shield-priority stuck: for --policy lra_star --shield pibt only (got "
+            f"{'a learned policy' if learned else '--policy ' + args.policy}, --shield "
+            f"{args.shield or 'its default'}); allowed: slack, stuck"
+        )
     if args.shield not in (None, "none") and args.policy in ("lra_star_no_yield", "random"):
         fix = "--policy lra_star" if args.policy == "lra_star_no_yield" else "a CHECKPOINT"
         raise ConfigError(
@@ -213,6 +225,14 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
         "default) or pibt (PIBT with the policy's preferences and slack priorities)",
     )
     p.add_argument(
+        "--shield-priority",
+        choices=("slack", "stuck"),
+        default="slack",
+        help="who chooses first in the pibt shield: slack (least slack first; default) or "
+        "stuck (slack, raised for agents whose route has not got shorter for 8 steps; "
+        "lra_star only)",
+    )
+    p.add_argument(
         "--yield-conflicts",
         action="store_true",
         help="an alias of --shield yield",
@@ -256,6 +276,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     env_config = _env_config(args)
     policy = _make_policy(args)
     label = f"policy {args.policy}" + (f" (shield {args.shield})" if args.shield else "")
+    if getattr(args, "shield_priority", "slack") == "stuck":
+        label = label[:-1] + ", stuck priority)"
     if args.checkpoint or args.exported:
         shield = {None: "", "none": "", "yield": ", yielding"}.get(args.shield, ", pibt shield")
         label = (

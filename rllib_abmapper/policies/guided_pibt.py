@@ -118,7 +118,8 @@ class GuidedPIBTPolicy:
             `order="lra_star"` and `priority` is `slack` or `stuck`.
         order: one of `ORDERS`.
         priority: one of `PRIORITIES`.
-        stuck_after: `stuck`: steps without progress before an agent rises.
+        stuck_after: `stuck`: steps without progress before an agent rises (8 and 5 were
+            the best of six settings on tuning maps, docs/results.md).
         stuck_weight: `stuck`: slack units per further step.
         stay_above: `go_wait`: the actor's stay probability above which an agent waits first.
         confident_above: `confident`: the actor's top probability above which its order is used.
@@ -135,8 +136,8 @@ class GuidedPIBTPolicy:
         checkpoint: str | Path | None = None,
         order: str = "lra_star",
         priority: str = "slack",
-        stuck_after: int = 4,
-        stuck_weight: float = 1.0,
+        stuck_after: int = 8,
+        stuck_weight: float = 5.0,
         stay_above: float = 0.5,
         confident_above: float = 0.9,
         agitation: float = 0.4,

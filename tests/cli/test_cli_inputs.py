@@ -206,6 +206,7 @@ def argument_lists(draw):
         "--set": sets,
         "--policy": st.sampled_from(["lra_star", "lra_star_no_yield", "random", "LRA", ""]),
         "--shield": st.sampled_from(["none", "yield", "pibt", "PIBT", ""]),
+        "--shield-priority": st.sampled_from(["slack", "stuck", "Stuck", ""]),
         "--out" if command == "render" else "--json": paths,
         "--gif": paths,
     }
@@ -256,6 +257,9 @@ def test_any_arguments_run_or_give_one_line(argv, capsys, tmp_path, monkeypatch)
         (["evaluate", "--exported", "a.onnx", "--policy", "random"], ["--policy random"]),
         (["render", "--exported", "missing.onnx"], ["missing.onnx does not exist"]),
         (["evaluate", "--shield", "pib"], ["--shield", "'none', 'yield', 'pibt'"]),
+        (["evaluate", "--shield-priority", "stuck"], ["--shield-priority stuck", "--shield pibt"]),
+        (["evaluate", "ckpt", "--shield", "pibt", "--shield-priority", "stuck"], ["learned"]),
+        (["render", "--shield-priority", "oldest"], ["--shield-priority", "'slack', 'stuck'"]),
     ],
 )
 def test_flags_the_policy_would_ignore_are_refused(argv, parts, tmp_path, capsys, monkeypatch):
