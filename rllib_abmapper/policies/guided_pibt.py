@@ -101,7 +101,7 @@ def _rank01(values: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _EpisodeState:
-    """One episode's generators (LRA*'s, the actor's sampling) and counters."""
+    """One episode's generators (LRA*'s, the tie noise's) and counters."""
 
     rngs: list[np.random.Generator]
     blocked: np.ndarray | None = None
@@ -129,6 +129,9 @@ class GuidedPIBTPolicy:
             move's cell: among equally short ways, the one with fewer obstacles (0: off; it
             changes LRA*'s scores, so the `learned` order ignores it).
         crowd_radius: that square's half-width.
+        tie_noise: width of uniform noise on LRA*'s scores at every step (its own agitation is
+            0 until an agent is blocked, so equally short moves go in action order): below 0.25
+            it only reorders equally short moves, spreading agents over equal routes (0: off).
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class GuidedPIBTPolicy:
         max_agitation: float = 2.5,
         crowd_weight: float = 0.0,
         crowd_radius: int = 2,
+        tie_noise: float = 0.0,
     ):
         for name, value, allowed in (("order", order, ORDERS), ("priority", priority, PRIORITIES)):
             if value not in allowed:
@@ -158,6 +162,9 @@ class GuidedPIBTPolicy:
         if crowd_weight < 0 or crowd_radius < 0:
             raise ConfigError("crowd_weight and crowd_radius: must be >= 0")
         self.crowd_weight, self.crowd_radius = crowd_weight, int(crowd_radius)
+        if tie_noise < 0:
+            raise ConfigError(f"tie_noise: must be >= 0, got {tie_noise!r}")
+        self.tie_noise = tie_noise
         self.order, self.priority = order, priority
         self.stuck_after, self.stuck_weight = stuck_after, stuck_weight
         self.stay_above, self.confident_above = stay_above, confident_above
@@ -206,6 +213,9 @@ class GuidedPIBTPolicy:
             rng = state.rngs[0]
             preferences = -self.lra.local_scores(world, rng, state.blocked)
             uniforms = rng.random(n)
+            if self.tie_noise:
+                # Its own generator: LRA*'s draws stay those of LRAStarPolicy.
+                preferences = preferences - self.tie_noise * state.rngs[1].random(preferences.shape)
             if self.crowd_weight:
                 cand = world.neighbours[world.cells]
                 crowd = obstacle_crowding(world.grid_map, world.obstacle_cells, self.crowd_radius)
