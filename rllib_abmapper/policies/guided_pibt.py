@@ -37,7 +37,14 @@ from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.policies.shielding import pibt_team
 
-__all__ = ["ORDERS", "PRIORITIES", "GuidedPIBTPolicy", "obstacle_crowding", "stuck_priority"]
+__all__ = [
+    "ORDERS",
+    "PRIORITIES",
+    "GuidedPIBTPolicy",
+    "distance_avoiding",
+    "obstacle_crowding",
+    "stuck_priority",
+]
 
 #: Whose candidate order PIBT follows (module docstring).
 ORDERS = ("lra_star", "learned", "go_wait", "confident")
@@ -92,6 +99,33 @@ def obstacle_crowding(grid_map: GridMap, obstacle_cells: np.ndarray, radius: int
     return box.reshape(-1)
 
 
+def distance_avoiding(neighbours: np.ndarray, goal: int, walls: np.ndarray) -> np.ndarray:
+    """`(H*W,)` moves from each cell to `goal` avoiding `walls` (`inf` where cut off).
+
+    Breadth-first from the goal over the move table (moves are symmetric), one frontier at a
+    time, vectorized over the frontier.
+
+    Args:
+        neighbours: `(H*W, A)` move table (`GridMap.neighbours`, -1 for a blocked move).
+        goal: the flat goal cell (never a wall).
+        walls: `(H*W,)` bool, cells no route may enter.
+    """
+    dist = np.full(len(neighbours), np.inf)
+    dist[goal] = 0.0
+    seen = walls.copy()
+    seen[goal] = True
+    frontier, d = np.array([goal]), 0
+    while frontier.size:
+        d += 1
+        nxt = neighbours[frontier, 1:].ravel()
+        nxt = np.unique(nxt[nxt >= 0])
+        nxt = nxt[~seen[nxt]]
+        seen[nxt] = True
+        dist[nxt] = d
+        frontier = nxt
+    return dist
+
+
 def _rank01(values: np.ndarray) -> np.ndarray:
     """`(N,)` ranks of `values` scaled into [0, 1): a tie-break that keeps slack first."""
     ranks = np.empty(len(values))
@@ -132,6 +166,9 @@ class GuidedPIBTPolicy:
         tie_noise: width of uniform noise on LRA*'s scores at every step (its own agitation is
             0 until an agent is blocked, so equally short moves go in action order): below 0.25
             it only reorders equally short moves, spreading agents over equal routes (0: off).
+        reroute_after: an agent whose every route-shortening move leads into an obstacle that
+            has stood there for this many steps or more is scored by a distance field that
+            treats those standing obstacles as walls (0: off): it goes around a stand-off.
     """
 
     def __init__(
@@ -148,6 +185,7 @@ class GuidedPIBTPolicy:
         crowd_weight: float = 0.0,
         crowd_radius: int = 2,
         tie_noise: float = 0.0,
+        reroute_after: int = 0,
     ):
         for name, value, allowed in (("order", order, ORDERS), ("priority", priority, PRIORITIES)):
             if value not in allowed:
@@ -165,6 +203,9 @@ class GuidedPIBTPolicy:
         if tie_noise < 0:
             raise ConfigError(f"tie_noise: must be >= 0, got {tie_noise!r}")
         self.tie_noise = tie_noise
+        if reroute_after < 0:
+            raise ConfigError(f"reroute_after: must be >= 0, got {reroute_after!r}")
+        self.reroute_after = int(reroute_after)
         self.order, self.priority = order, priority
         self.stuck_after, self.stuck_weight = stuck_after, stuck_weight
         self.stay_above, self.confident_above = stay_above, confident_above
@@ -216,6 +257,8 @@ class GuidedPIBTPolicy:
             if self.tie_noise:
                 # Its own generator: LRA*'s draws stay those of LRAStarPolicy.
                 preferences = preferences - self.tie_noise * state.rngs[1].random(preferences.shape)
+            if self.reroute_after:
+                preferences = self._reroute(world, state, preferences)
             if self.crowd_weight:
                 cand = world.neighbours[world.cells]
                 crowd = obstacle_crowding(world.grid_map, world.obstacle_cells, self.crowd_radius)
@@ -229,6 +272,35 @@ class GuidedPIBTPolicy:
             state.blocked = self.lra.count_stays(choice, state.blocked)
             out.append(choice)
         return np.stack(out)
+
+    def _reroute(
+        self, world: GridWorld, state: _EpisodeState, preferences: np.ndarray
+    ) -> np.ndarray:
+        """LRA*'s `(N, A)` preferences, agents in a stand-off scored around standing obstacles."""
+        obstacles = world.obstacle_cells
+        stood = state.extra.get("stood")
+        same = obstacles == world.previous_obstacle_cells
+        stood = np.where(same, stood + 1, 0) if stood is not None else np.zeros(len(obstacles), int)
+        state.extra["stood"] = stood
+        walls = np.zeros(world.grid_map.num_cells, dtype=bool)
+        walls[obstacles[stood >= self.reroute_after]] = True
+        if not walls.any():
+            return preferences
+        cells = world.cells
+        cand = world.neighbours[cells]
+        safe = np.where(cand >= 0, cand, cells[:, None])
+        dist = world.route_distance(safe).astype(np.float64)
+        shorter = (cand >= 0) & (dist < world.route_distance(cells)[:, None])
+        stand_off = world.active & shorter.any(1) & ~(shorter & ~walls[safe]).any(1)
+        if world.config.finished_agents == "block":
+            walls[cells[~world.active]] = True
+        out = preferences.copy()
+        for i in np.flatnonzero(stand_off):  # a few agents a step, not all
+            around = distance_avoiding(world.neighbours, int(world.goals[i]), walls)
+            if not np.isfinite(around[cells[i]]):
+                continue  # walled in for now: LRA*'s own scores, so that it can still be pushed
+            out[i] -= np.where(cand[i] >= 0, around[safe[i]] - dist[i], 0.0)
+        return out
 
     def _order(self, lra_pref: np.ndarray, probs: np.ndarray) -> np.ndarray:
         """`(N, A)` PIBT preferences from LRA*'s `(N, A)` and the actor's `(N, A)` probabilities."""
