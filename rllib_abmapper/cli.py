@@ -80,10 +80,11 @@ def _make_policy(args: argparse.Namespace) -> Any:
         return ExportedPolicy(
             args.exported, greedy=bool(args.greedy), seed=seed, shield=shield or "none"
         )
-    if name == "lra_star" and getattr(args, "shield_priority", "slack") == "stuck":
+    priority, reroute = getattr(args, "shield_priority", "slack"), getattr(args, "reroute_after", 0)
+    if name == "lra_star" and (priority == "stuck" or reroute):
         from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy
 
-        return GuidedPIBTPolicy(priority="stuck")
+        return GuidedPIBTPolicy(priority=priority, reroute_after=reroute)
     if name == "lra_star":
         return LRAStarPolicy(seed=seed, shield=shield or "yield")
     if name == "lra_star_no_yield":
@@ -117,14 +118,19 @@ def _check_policy_args(args: argparse.Namespace) -> None:
             f"classical policy ({', '.join(POLICIES)}; lra_star yields by itself)"
         )
     args.policy = None if learned else args.policy or "lra_star"
-    if getattr(args, "shield_priority", "slack") == "stuck" and (
-        args.shield != "pibt" or args.policy != "lra_star"
+    reroute = getattr(args, "reroute_after", 0)
+    if reroute < 0:
+        raise ConfigError(f"--reroute-after: must be >= 0 (0: off), got {reroute}")
+    for flag, used in (
+        ("--shield-priority stuck", getattr(args, "shield_priority", "slack") == "stuck"),
+        (f"--reroute-after {reroute}", reroute > 0),
     ):
-        raise ConfigError(
-            "--shield-priority stuck: for --policy lra_star --shield pibt only (got "
-            f"{'a learned policy' if learned else '--policy ' + args.policy}, --shield "
-            f"{args.shield or 'its default'}); allowed: slack, stuck"
-        )
+        if used and (args.shield != "pibt" or args.policy != "lra_star"):
+            raise ConfigError(
+                f"{flag}: for --policy lra_star --shield pibt only (got "
+                f"{'a learned policy' if learned else '--policy ' + args.policy}, --shield "
+                f"{args.shield or 'its default'})"
+            )
     if args.shield not in (None, "none") and args.policy in ("lra_star_no_yield", "random"):
         fix = "--policy lra_star" if args.policy == "lra_star_no_yield" else "a CHECKPOINT"
         raise ConfigError(
@@ -233,6 +239,14 @@ def _add_checkpoint_args(p: argparse.ArgumentParser) -> None:
         "lra_star only)",
     )
     p.add_argument(
+        "--reroute-after",
+        type=int,
+        default=0,
+        metavar="K",
+        help="lra_star with --shield pibt: an agent whose every shorter move is into an "
+        "obstacle that has stood there K steps or more goes around it (0: off, the default)",
+    )
+    p.add_argument(
         "--yield-conflicts",
         action="store_true",
         help="an alias of --shield yield",
@@ -278,6 +292,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     label = f"policy {args.policy}" + (f" (shield {args.shield})" if args.shield else "")
     if getattr(args, "shield_priority", "slack") == "stuck":
         label = label[:-1] + ", stuck priority)"
+    if getattr(args, "reroute_after", 0):
+        label = label[:-1] + f", re-route after {args.reroute_after})"
     if args.checkpoint or args.exported:
         shield = {None: "", "none": "", "yield": ", yielding"}.get(args.shield, ", pibt shield")
         label = (

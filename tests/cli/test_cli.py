@@ -84,15 +84,17 @@ def test_cli_bound_refuses_lifelong_tasks_in_one_line(capsys):
     assert err.count("\n") == 0 and err.startswith("abmapper: --set tasks:"), err
 
 
-def test_cli_stuck_priority_plays_the_guided_shield_episodes(tmp_path, capsys):
+def test_cli_stuck_priority_and_reroute_play_the_guided_shield_episodes(tmp_path, capsys):
     from rllib_abmapper.evaluation import evaluate
     from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy
 
     out = tmp_path / "stuck.jsonl"
-    argv = ["evaluate", "--shield", "pibt", "--shield-priority", "stuck", "--episodes", "3"]
+    argv = ["evaluate", "--shield", "pibt", "--shield-priority", "stuck", "--reroute-after", "2"]
+    argv += ["--episodes", "3"]
     assert main([*argv, "--scenario", "crowded_1", "--seed", "7", "--json", str(out)]) == 0
     assert "stuck priority" in capsys.readouterr().out
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     played = [r["sum_of_costs"] for r in sorted(lines[1:-1], key=lambda r: r["episode"])]
-    direct = evaluate({"scenario": "crowded_1"}, GuidedPIBTPolicy(priority="stuck"), 3, seed=7)
+    guided = GuidedPIBTPolicy(priority="stuck", reroute_after=2)
+    direct = evaluate({"scenario": "crowded_1"}, guided, 3, seed=7)
     assert played == [e["sum_of_costs"] for e in direct.episodes]

@@ -207,6 +207,7 @@ def argument_lists(draw):
         "--policy": st.sampled_from(["lra_star", "lra_star_no_yield", "random", "LRA", ""]),
         "--shield": st.sampled_from(["none", "yield", "pibt", "PIBT", ""]),
         "--shield-priority": st.sampled_from(["slack", "stuck", "Stuck", ""]),
+        "--reroute-after": st.sampled_from(["0", "2", "-1", "x", ""]),
         "--out" if command == "render" else "--json": paths,
         "--gif": paths,
     }
@@ -260,6 +261,9 @@ def test_any_arguments_run_or_give_one_line(argv, capsys, tmp_path, monkeypatch)
         (["evaluate", "--shield-priority", "stuck"], ["--shield-priority stuck", "--shield pibt"]),
         (["evaluate", "ckpt", "--shield", "pibt", "--shield-priority", "stuck"], ["learned"]),
         (["render", "--shield-priority", "oldest"], ["--shield-priority", "'slack', 'stuck'"]),
+        (["evaluate", "--shield", "pibt", "--reroute-after", "-1"], ["--reroute-after", ">= 0"]),
+        (["evaluate", "--policy", "lra_star", "--reroute-after", "2"], ["--shield pibt only"]),
+        (["evaluate", "--reroute-after", "two"], ["--reroute-after", "invalid int"]),
     ],
 )
 def test_flags_the_policy_would_ignore_are_refused(argv, parts, tmp_path, capsys, monkeypatch):
