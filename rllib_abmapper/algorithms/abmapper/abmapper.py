@@ -31,10 +31,21 @@ from rllib_abmapper.names import ENV_NAMES
 
 # TEAM_POLICY and map_to_team stay importable here: checkpoints pickle the policy mapping by
 # this module's path (`...abmapper.abmapper.map_to_team`).
-__all__ = ["ACTOR_WEIGHTS", "LOSSES", "TEAM_POLICY", "ABMapper", "ABMapperConfig", "map_to_team"]
+__all__ = [
+    "ACTOR_WEIGHTS",
+    "LEARNER_PRECISIONS",
+    "LOSSES",
+    "TEAM_POLICY",
+    "ABMapper",
+    "ABMapperConfig",
+    "map_to_team",
+]
 
 LOSSES = ("ppo", "actor_critic")
 ACTOR_WEIGHTS = ("advantage", "target")
+#: `learner_precision`: `fp32`, or the Learner's forward and backward passes under
+#: `torch.autocast(dtype=torch.bfloat16)` (parameters, optimizer state and losses stay fp32).
+LEARNER_PRECISIONS = ("fp32", "bf16")
 
 
 class ABMapperConfig(PPOConfig):
@@ -56,6 +67,7 @@ class ABMapperConfig(PPOConfig):
         self.loss = "ppo"
         self.actor_weight = "advantage"
         self.imitation_coeff = 0.0
+        self.learner_precision = "fp32"
         self.entropy_coeff = 0.01
         self.use_kl_loss = False
         self.vf_loss_coeff = 0.5
@@ -75,6 +87,7 @@ class ABMapperConfig(PPOConfig):
         loss: str = NotProvided,
         actor_weight: str = NotProvided,
         imitation_coeff: float | list = NotProvided,
+        learner_precision: str = NotProvided,
         **kwargs: Any,
     ) -> ABMapperConfig:
         """PPO's training settings plus the actor/critic learning rates, tau and the loss.
@@ -82,6 +95,9 @@ class ABMapperConfig(PPOConfig):
         `imitation_coeff` (default 0, off) weights a cross-entropy to the expert's actions the env
         puts in its infos (`env_config.expert_actions: true`): a number, or a schedule
         `[[0, c0], [env_steps, c1], ...]` as for `entropy_coeff` (see `ABMapperTorchLearner`).
+        `learner_precision` (`LEARNER_PRECISIONS`, default `fp32`): `bf16` runs the Learner's
+        gradient steps under bfloat16 autocast (opt-in: faster where the CPU or GPU has bf16
+        matrix units, the losses differ by rounding).
         """
         super().training(**kwargs)
         for name, value in (
@@ -91,6 +107,7 @@ class ABMapperConfig(PPOConfig):
             ("loss", loss),
             ("actor_weight", actor_weight),
             ("imitation_coeff", imitation_coeff),
+            ("learner_precision", learner_precision),
         ):
             if value is not NotProvided:
                 setattr(self, name, value)
@@ -118,6 +135,10 @@ class ABMapperConfig(PPOConfig):
             for name in ("actor_lr", "critic_lr")
             if not is_lr_or_schedule(getattr(self, name))
         )
+        if self.learner_precision not in LEARNER_PRECISIONS:
+            errors.append(
+                f"learner_precision: {self.learner_precision!r} is not one of {LEARNER_PRECISIONS}"
+            )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")
         if not is_lr_or_schedule(self.imitation_coeff, allow_zero=True):

@@ -16,6 +16,10 @@ planner mixed into the RL loss, as PRIMAL mixes imitation into its RL (not in th
 Every term is averaged over the agents acting at that step (`pa_mask`). The actor and the critic
 have their own Adam optimizers and learning rates (`actor_lr`, `critic_lr`); the target critic
 follows the critic by a soft update with `tau` after every gradient step.
+
+With `learner_precision: bf16` each gradient step (forward, losses, backward) runs under
+`torch.autocast(dtype=torch.bfloat16)`: matrix products in bfloat16, parameters, Adam's state and
+the loss terms in float32 (opt-in; the default `fp32` is plain float32).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.algorithms.team.compact_grid import CompactGrid
 from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
@@ -154,6 +159,8 @@ class ABMapperTorchLearner(PPOTorchLearner):
         if self._learner_connector is not None:
             # RLlib's GAE has one value per row; ours one per agent of the row.
             self._learner_connector.remove(GeneralAdvantageEstimation)
+            # The grid as uint8 before the epochs' shuffles and minibatch copies (lossless).
+            self._learner_connector.append(CompactGrid())
             self._learner_connector.append(
                 PerAgentTargets(
                     gamma=self.config.gamma,
@@ -190,10 +197,11 @@ class ABMapperTorchLearner(PPOTorchLearner):
         # module trains on any team size.
         a = module.num_actions
         n = batch[Columns.OBS][ALIVE].shape[-1]
-        logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
+        # `.float()`: a no-op in fp32; under bf16 autocast the loss terms stay float32.
+        logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a).float()
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
-        q = module.q_values(batch[Columns.OBS], actions)
+        q = module.q_values(batch[Columns.OBS], actions).float()
         mask = acting_mask(batch)
         terms = abmapper_losses(
             logits,
@@ -224,6 +232,15 @@ class ABMapperTorchLearner(PPOTorchLearner):
             window=1,
         )
         return total
+
+    @override(PPOTorchLearner)
+    def _uncompiled_update(self, batch: dict, **kwargs: Any) -> Any:
+        if self.config.learner_precision != "bf16":
+            return super()._uncompiled_update(batch, **kwargs)
+        # Backward ops run in the dtypes autocast chose for their forward ops, so the whole step
+        # sits inside; the optimizers and the soft update act on the float32 parameters.
+        with torch.autocast(device_type=self._device.type, dtype=torch.bfloat16):
+            return super()._uncompiled_update(batch, **kwargs)
 
     @override(PPOTorchLearner)
     def before_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
