@@ -38,7 +38,6 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
-from rllib_abmapper.algorithms.team.compact_grid import CompactGrid
 from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
@@ -159,8 +158,6 @@ class ABMapperTorchLearner(PPOTorchLearner):
         if self._learner_connector is not None:
             # RLlib's GAE has one value per row; ours one per agent of the row.
             self._learner_connector.remove(GeneralAdvantageEstimation)
-            # The grid as uint8 before the epochs' shuffles and minibatch copies (lossless).
-            self._learner_connector.append(CompactGrid())
             self._learner_connector.append(
                 PerAgentTargets(
                     gamma=self.config.gamma,

@@ -27,7 +27,6 @@ from ray.rllib.utils.annotations import override
 from torch import nn
 
 from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
-from rllib_abmapper.algorithms.team.compact_grid import decode_grid
 from rllib_abmapper.algorithms.team.team_categorical import (
     TeamCategoricalModule,
     team_categorical,
@@ -160,16 +159,12 @@ class ABMapperTorchRLModule(
 
     @staticmethod
     def unpack(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-        """`(grid, vector, positions, alive)` of a team observation; `alive` as bool.
-
-        The grid comes back float32 also where the Learner's batch holds it as uint8
-        (`compact_grid`).
-        """
-        return decode_grid(obs[GRID]), obs[VECTOR], obs[POSITIONS], obs[ALIVE] > 0.5
+        """`(grid, vector, positions, alive)` of a team observation; `alive` as bool."""
+        return obs[GRID], obs[VECTOR], obs[POSITIONS], obs[ALIVE] > 0.5
 
     def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`)."""
-        return mask_moves(self.move_mask, self.unmasked_logits(obs), decode_grid(obs[GRID]))
+        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs[GRID])
 
     def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the actor network, coupled across the live agents by BicNet."""
