@@ -200,7 +200,8 @@ def main() -> int:
                 results[label].append(res)
                 print(
                     f"  {name} {label}: load {res['load'][0]:.2f} -> {res['load'][1]:.2f}, "
-                    f"iterations {[round(row['iteration']) for row in res['rows']]} "
+                    f"iterations {[round(row['iteration']) for row in res['rows']]}, "
+                    f"learning {[round(row['learning']) for row in res['rows']]} "
                     f"({res['module']})",
                     flush=True,
                 )

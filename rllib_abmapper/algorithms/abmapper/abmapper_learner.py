@@ -38,6 +38,7 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.algorithms.team.minibatches import gathered_minibatches
 from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
     PA_EXPERT_ACTIONS,
@@ -229,6 +230,11 @@ class ABMapperTorchLearner(PPOTorchLearner):
             window=1,
         )
         return total
+
+    @override(PPOTorchLearner)
+    def _create_iterator_if_necessary(self, **kwargs: Any) -> Any:
+        # RLlib's minibatches, each gathered in one copy instead of a shuffle and a slice.
+        return gathered_minibatches(super()._create_iterator_if_necessary(**kwargs))
 
     @override(PPOTorchLearner)
     def _uncompiled_update(self, batch: dict, **kwargs: Any) -> Any:
