@@ -41,8 +41,10 @@ DEFAULT_YAMLS = ("crowded_1_yield", "crowded_1", "crowded_3")
 def yaml_path(name: str) -> Path:
     """A tuned YAML by name (`tuned_examples/abmapper/<name>.yaml`) or by path."""
     path = Path(name)
-    return path if path.suffix in (".yaml", ".yml") else ROOT / "tuned_examples" / "abmapper" / (
-        f"{name}.yaml"
+    return (
+        path
+        if path.suffix in (".yaml", ".yml")
+        else ROOT / "tuned_examples" / "abmapper" / (f"{name}.yaml")
     )
 
 

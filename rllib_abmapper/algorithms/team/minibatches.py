@@ -60,9 +60,9 @@ class GatheredMinibatches:
         start = dict.fromkeys(batches, 0)
         covered = dict.fromkeys(batches, 0)
         count = 0
-        while (
-            self._num_total_minibatches == 0 and min(covered.values()) < self._num_epochs
-        ) or (self._num_total_minibatches > 0 and count < self._num_total_minibatches):
+        while (self._num_total_minibatches == 0 and min(covered.values()) < self._num_epochs) or (
+            self._num_total_minibatches > 0 and count < self._num_total_minibatches
+        ):
             minibatch = {}
             for module_id, module_batch in batches.items():
                 s, n_steps, rows = start[module_id], self._minibatch_size, len(module_batch)
@@ -74,8 +74,9 @@ class GatheredMinibatches:
                     s = 0
                     covered[module_id] += 1
                     if self._shuffle:
-                        # `SampleBatch.shuffle` reorders the current rows by a fresh permutation.
-                        order[module_id] = order[module_id][np.random.permutation(rows)]
+                        # `SampleBatch.shuffle` reorders the current rows by a fresh permutation
+                        # from numpy's global generator (as RLlib, for the same minibatches).
+                        order[module_id] = order[module_id][np.random.permutation(rows)]  # noqa: NPY002
                 e = s + n_steps
                 if e > s:
                     pieces.append(order[module_id][s:e])

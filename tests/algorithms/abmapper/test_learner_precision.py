@@ -66,7 +66,9 @@ def test_bf16_trains_under_autocast(ray_session):
         learner = algo.train()["learners"]["team"]
         assert seen and all(dtype == torch.bfloat16 for dtype in seen), seen
         assert all(p.dtype == torch.float32 for p in module.parameters())
-        assert any(not torch.equal(b, p) for b, p in zip(before, module.actor_parameters()))
+        assert any(
+            not torch.equal(b, p) for b, p in zip(before, module.actor_parameters(), strict=True)
+        )
         for key in ("policy_loss", "critic_loss", "entropy"):
             assert torch.isfinite(torch.tensor(float(learner[key]))), (key, learner[key])
     finally:

@@ -44,16 +44,17 @@ def assert_same(a, b) -> None:
 )
 def test_the_minibatches_are_rllibs(rows, minibatch_size, num_epochs, shuffle, seed):
     kwargs = {"minibatch_size": minibatch_size, "num_epochs": num_epochs}
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (RLlib shuffles with the global generator)
     rllib = [
         as_dict(m)
-        for m in MiniBatchCyclicIterator(team_batch(rows), shuffle_batch_per_epoch=shuffle, **kwargs)
+        for m in MiniBatchCyclicIterator(
+            team_batch(rows), shuffle_batch_per_epoch=shuffle, **kwargs
+        )
     ]
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (RLlib shuffles with the global generator)
     batch = team_batch(rows)
     ours = [
-        as_dict(m)
-        for m in GatheredMinibatches(batch, shuffle_batch_per_epoch=shuffle, **kwargs)
+        as_dict(m) for m in GatheredMinibatches(batch, shuffle_batch_per_epoch=shuffle, **kwargs)
     ]
     assert len(ours) == len(rllib)
     for a, b in zip(ours, rllib, strict=True):
