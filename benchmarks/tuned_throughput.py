@@ -2,7 +2,7 @@
 
     python benchmarks/tuned_throughput.py [--yamls crowded_1_yield crowded_1 crowded_3]
         [--iterations 3] [--rounds 1] [--baseline /work/main] [--set KEY=VALUE ...]
-        [--profile DIR]
+        [--variant NAME:KEY=VALUE ...] [--profile DIR]
 
 Each YAML (`tuned_examples/abmapper/<name>.yaml`, or a path) is built as `abmapper train` builds
 it (its `config` with the Learner in the driver process, `torch.set_num_threads(1)`), runs one
@@ -15,8 +15,9 @@ connector with the per-agent targets and every gradient step); medians over the 
 this package, e.g. the main branch), alternating with this checkout in fresh processes,
 `--rounds` times, and prints both and their ratio: side by side in one run, under the same load.
 The YAMLs are always this checkout's, so both sides train the same settings (`--set` overrides
-apply to this checkout only, e.g. `--set learner_precision=bf16`). The load average is printed
-before and after every measurement.
+apply to this checkout only, e.g. `--set learner_precision=bf16`). `--variant bf16:learner_precision=bf16`
+adds a further side: this checkout with that override (`NAME:K=V,K=V`), in the same alternation.
+The load average is printed before and after every measurement.
 
 `--profile DIR` instead runs one warm-up and one iteration under cProfile per YAML and writes
 `DIR/<name>.prof` plus the top functions by cumulative time.
@@ -144,12 +145,11 @@ def worker(path: Path, iterations: int, overrides: dict, profile_dir: str | None
     }
 
 
-def _spawn(checkout: Path | None, args: argparse.Namespace, name: str) -> dict:
+def _spawn(checkout: Path | None, sets: list[str], args: argparse.Namespace, name: str) -> dict:
     env = dict(os.environ)
     cmd = [sys.executable, __file__, "--worker", name, "--iterations", str(args.iterations)]
-    if checkout is None:
-        cmd += [arg for pair in args.set for arg in ("--set", pair)]
-    else:
+    cmd += [arg for pair in sets for arg in ("--set", pair)]
+    if checkout is not None:
         env["PYTHONPATH"] = str(checkout)
     load_before = os.getloadavg()[0]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -173,6 +173,9 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=1, help="alternations with --baseline")
     parser.add_argument("--baseline", type=Path, help="another checkout to measure side by side")
     parser.add_argument("--set", action="append", default=[], help="config KEY=VALUE, here only")
+    parser.add_argument(
+        "--variant", action="append", default=[], help="NAME:KEY=VALUE[,KEY=VALUE], a side here"
+    )
     parser.add_argument("--profile", metavar="DIR", help="cProfile one iteration per YAML")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -187,18 +190,22 @@ def main() -> int:
             res = worker(yaml_path(name), 1, _parse_sets(args.set), args.profile)
             print(json.dumps(res), flush=True)
         return 0
-    sides = [("here", None)] + ([("baseline", args.baseline)] if args.baseline else [])
+    sides = [("here", None, args.set)]
+    sides += [("baseline", args.baseline, [])] if args.baseline else []
+    for variant in args.variant:
+        label, _, pairs = variant.partition(":")
+        sides.append((label, None, [*args.set, *pairs.split(",")]))
     print(
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; robot-steps/s, median of "
         f"{args.iterations} iteration(s) after a warm-up x {args.rounds} round(s); "
         f"overrides here: {args.set or 'none'}"
     )
     for name in args.yamls:
-        results: dict[str, list[dict]] = {label: [] for label, _ in sides}
+        results: dict[str, list[dict]] = {label: [] for label, *_ in sides}
         for r in range(args.rounds):
             # Alternate which side goes first, so a load trend does not favour one side.
-            for label, checkout in sides if r % 2 == 0 else sides[::-1]:
-                res = _spawn(checkout, args, name)
+            for label, checkout, sets in sides if r % 2 == 0 else sides[::-1]:
+                res = _spawn(checkout, sets, args, name)
                 results[label].append(res)
                 print(
                     f"  {name} {label}: load {res['load'][0]:.2f} -> {res['load'][1]:.2f}, "
@@ -210,7 +217,7 @@ def main() -> int:
         robots = results["here"][0]["robots"]
         print(f"{name} ({robots} robots)")
         print(f"  {'side':<10}{'iteration':>11}{'sampling':>11}{'learning':>11}")
-        for label, _ in sides:
+        for label, *_ in sides:
             print(
                 f"  {label:<10}"
                 + "".join(
@@ -218,11 +225,13 @@ def main() -> int:
                     for k in ("iteration", "sampling", "learning")
                 )
             )
-        if args.baseline:
+        for label, *_ in sides if args.baseline else ():
+            if label == "baseline":
+                continue
             print(
-                f"  {'ratio':<10}"
+                f"  {label + '/base':<10}"
                 + "".join(
-                    f"{_median(results['here'], k) / _median(results['baseline'], k):>11.2f}"
+                    f"{_median(results[label], k) / _median(results['baseline'], k):>11.2f}"
                     for k in ("iteration", "sampling", "learning")
                 ),
                 flush=True,
