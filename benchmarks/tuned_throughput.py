@@ -19,6 +19,12 @@ apply to this checkout only, e.g. `--set learner_precision=bf16`). `--variant bf
 adds a further side: this checkout with that override (`NAME:K=V,K=V`), in the same alternation.
 The load average is printed before and after every measurement.
 
+`--learner-ab` instead times the Learner alone in one process: one warm-up iteration, then the
+same sampled episodes (copied each time) through `learner_group.update` under each variant in
+turn, `--rounds` times: `rllib-fp32` (RLlib's minibatch iterator, fp32: the Learner before these
+changes), `gathered-fp32` (`GatheredMinibatches`) and `gathered-bf16` (`learner_precision:
+bf16`). Same process, same batch, interleaved: the per-fix figures with the least noise.
+
 `--profile DIR` instead runs one warm-up and one iteration under cProfile per YAML and writes
 `DIR/<name>.prof` plus the top functions by cumulative time.
 """
@@ -145,6 +151,71 @@ def worker(path: Path, iterations: int, overrides: dict, profile_dir: str | None
     }
 
 
+def learner_ab(path: Path, rounds: int, overrides: dict) -> None:
+    """Prints the Learner's robot-steps/s on one batch under each variant (module docstring)."""
+    import copy
+    import functools
+
+    import ray
+    import torch
+    from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+
+    import rllib_abmapper
+    from rllib_abmapper.env.config import make_env_config
+
+    torch.set_num_threads(1)
+    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    rllib_abmapper.register()
+    algo, config = build(path, overrides)
+    robots = make_env_config(config.env_config).num_agents
+    learner = algo.learner_group._learner
+    captured = {}
+    update = algo.learner_group.update
+
+    def capture(**kwargs):
+        captured.update(copy.deepcopy(kwargs))
+        return update(**kwargs)
+
+    algo.learner_group.update = capture
+    algo.train()
+    algo.learner_group.update = update
+    steps = sum(e.env_steps() for e in captured["episodes"])
+    rllib_iterator = functools.partial(PPOTorchLearner._create_iterator_if_necessary, learner)
+    variants = {
+        "rllib-fp32": (rllib_iterator, "fp32"),
+        "gathered-fp32": (None, "fp32"),
+        "gathered-bf16": (None, "bf16"),
+    }
+    rates: dict[str, list[float]] = {name: [] for name in variants}
+    try:
+        for r in range(rounds):
+            for name, (iterator, precision) in (
+                variants.items() if r % 2 == 0 else reversed(variants.items())
+            ):
+                if iterator is None:
+                    learner.__dict__.pop("_create_iterator_if_necessary", None)
+                else:
+                    learner._create_iterator_if_necessary = iterator
+                learner.precision = precision
+                kwargs = copy.deepcopy(captured)
+                start = time.perf_counter()
+                update(**kwargs)
+                rates[name].append(steps * robots / (time.perf_counter() - start))
+                print(
+                    f"  {name}: {rates[name][-1]:,.0f}, load {os.getloadavg()[0]:.2f}", flush=True
+                )
+    finally:
+        algo.stop()
+        ray.shutdown()
+    base = statistics.median(rates["rllib-fp32"])
+    print(
+        f"{path.stem} ({robots} robots, {steps} env steps): Learner robot-steps/s, median of {rounds}"
+    )
+    for name, values in rates.items():
+        med = statistics.median(values)
+        print(f"  {name:<15}{med:>10,.0f}{med / base:>8.2f}x")
+
+
 def _spawn(checkout: Path | None, sets: list[str], args: argparse.Namespace, name: str) -> dict:
     env = dict(os.environ)
     cmd = [sys.executable, __file__, "--worker", name, "--iterations", str(args.iterations)]
@@ -177,11 +248,18 @@ def main() -> int:
         "--variant", action="append", default=[], help="NAME:KEY=VALUE[,KEY=VALUE], a side here"
     )
     parser.add_argument("--profile", metavar="DIR", help="cProfile one iteration per YAML")
+    parser.add_argument("--learner-ab", action="store_true", help="Learner variants, in-process")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         res = worker(yaml_path(args.worker), args.iterations, _parse_sets(args.set), None)
         print(json.dumps(res))
+        return 0
+    if args.learner_ab:
+        print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}", flush=True)
+        for name in args.yamls:
+            learner_ab(yaml_path(name), args.rounds, _parse_sets(args.set))
+        print(f"load after: {os.getloadavg()[0]:.2f}")
         return 0
     if args.profile:
         Path(args.profile).mkdir(parents=True, exist_ok=True)

@@ -143,6 +143,8 @@ class ABMapperTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
+        #: `learner_precision` (an attribute, so a benchmark can compare both in one process).
+        self.precision: str = self.config.learner_precision
         self.imitation_coeff_schedulers_per_module = LambdaDefaultDict(
             lambda module_id: Scheduler(
                 fixed_value_or_schedule=self.config.get_config_for_module(
@@ -238,7 +240,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
 
     @override(PPOTorchLearner)
     def _uncompiled_update(self, batch: dict, **kwargs: Any) -> Any:
-        if self.config.learner_precision != "bf16":
+        if self.precision != "bf16":
             return super()._uncompiled_update(batch, **kwargs)
         # Backward ops run in the dtypes autocast chose for their forward ops, so the whole step
         # sits inside; the optimizers and the soft update act on the float32 parameters.
