@@ -1,4 +1,4 @@
-"""Training throughput of the tuned YAMLs themselves: robot-steps/s of sampling, learning, iterations.
+"""Training throughput of the tuned YAMLs: robot-steps/s of sampling, learning and iterations.
 
     python benchmarks/tuned_throughput.py [--yamls crowded_1_yield crowded_1 crowded_3]
         [--iterations 3] [--rounds 1] [--baseline /work/main] [--set KEY=VALUE ...]
@@ -15,8 +15,9 @@ connector with the per-agent targets and every gradient step); medians over the 
 this package, e.g. the main branch), alternating with this checkout in fresh processes,
 `--rounds` times, and prints both and their ratio: side by side in one run, under the same load.
 The YAMLs are always this checkout's, so both sides train the same settings (`--set` overrides
-apply to this checkout only, e.g. `--set learner_precision=bf16`). `--variant bf16:learner_precision=bf16`
-adds a further side: this checkout with that override (`NAME:K=V,K=V`), in the same alternation.
+apply to this checkout only, e.g. `--set learner_precision=bf16`).
+`--variant bf16:learner_precision=bf16` adds a further side: this checkout with that override
+(`NAME:K=V,K=V`), in the same alternation.
 The load average is printed before and after every measurement.
 
 `--learner-ab` instead times the Learner alone in one process: one warm-up iteration, then the
@@ -209,7 +210,8 @@ def learner_ab(path: Path, rounds: int, overrides: dict) -> None:
         ray.shutdown()
     base = statistics.median(rates["rllib-fp32"])
     print(
-        f"{path.stem} ({robots} robots, {steps} env steps): Learner robot-steps/s, median of {rounds}"
+        f"{path.stem} ({robots} robots, {steps} env steps): Learner robot-steps/s, "
+        f"median of {rounds}"
     )
     for name, values in rates.items():
         med = statistics.median(values)

@@ -77,7 +77,8 @@ class GatheredMinibatches:
                     if self._shuffle:
                         # `SampleBatch.shuffle` reorders the current rows by a fresh permutation
                         # from numpy's global generator (as RLlib, for the same minibatches).
-                        order[module_id] = order[module_id][np.random.permutation(rows)]  # noqa: NPY002
+                        shuffle = np.random.permutation(rows)  # noqa: NPY002
+                        order[module_id] = order[module_id][shuffle]
                 e = s + n_steps
                 if e > s:
                     pieces.append(order[module_id][s:e])
