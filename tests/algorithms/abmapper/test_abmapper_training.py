@@ -46,19 +46,21 @@ def test_learns_tiny_scenario(ray_session):
 
 def test_learns_lifelong_tasks_on_tiny(ray_session):
     # Lifelong episodes through RLlib: every episode is truncated at the horizon, robots never
-    # finish, and results carry the throughput. Measured with seeds 1-3 on 2 cores (load 5-10):
-    # goals per step over the last 100 episodes go from 0.031-0.048 (random play: 0.037) to
-    # 0.111-0.118 after 10 iterations (about 70 s); LRA* reaches 0.79.
+    # finish, and results carry the throughput. Sampling is not bit-reproducible run to run even
+    # with a seed, and iteration 10 sits on the steep part of the curve: 0.064-0.120 over eight
+    # runs (two below 0.08, on this code and on the code before this change alike). After 14
+    # iterations five runs gave 0.166-0.337 (random play: 0.037, LRA* 0.79), so 14 iterations and
+    # 3x random play.
     env = {"scenario": "tiny", "rewards": {"scale": 0.1}, "tasks": "lifelong", "horizon": 64}
     algo = tiny_config().environment(env_config=env).build_algo()
     try:
-        runs = [algo.train()["env_runners"] for _ in range(10)]
+        runs = [algo.train()["env_runners"] for _ in range(14)]
     finally:
         algo.stop()
     first, last = runs[0], runs[-1]
     assert first["episode_len_mean"] == last["episode_len_mean"] == 64
     assert "success_rate" not in last  # a one-shot metric
-    assert first["throughput"] < 0.06 and last["throughput"] >= 0.08, (first, last)
+    assert first["throughput"] < 0.06 and last["throughput"] >= 0.11, (first, last)
     assert last["goals_per_agent"] == pytest.approx(64 * last["throughput"] / 4)
 
 
