@@ -1,5 +1,6 @@
-# Expect: not measured beyond 2 iterations (2,048 env steps: success 0.086, docs/results.md);
-# the full run (122,880 env steps) and its per-family held-out evaluation are still to do.
+# Expect (one run, docs/results.md): 123k env steps in 29 min here (load 2-3.5); held out (map
+# seeds 100-104 x 50, 35 agents, 30 obstacles) warehouse 97.5%, maze 57.8%, rooms 93.3%: level
+# with the crowded I checkpoint on each family, 1.7 points behind LRA* on mazes.
 # One policy over three map families, ten map seeds each, and team sizes 20-50 (issue 17): every
 # episode draws its team size, obstacle count, family and map seed (env_config.episode_sampling,
 # docs/reference.md); the team is padded to 50 rows and the alive mask leaves the padding out.
