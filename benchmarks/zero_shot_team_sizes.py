@@ -1,6 +1,7 @@
 """One checkpoint at other team sizes, zero-shot, beside LRA* on the same held-out episodes.
 
     python benchmarks/zero_shot_team_sizes.py CHECKPOINT --out DIR [--episodes 100]
+        [--trained-there crowded_3-175=CKPT3 non_crowded-70=CKPT_NC]
 
 Plays a checkpoint (sampled actions, as `abmapper evaluate` without `--greedy`) and LRA* on
 `map_seed` 100-104 x `--episodes` episodes (seeds 50000+) of each team setting below, under
@@ -11,6 +12,10 @@ success rates with 95% intervals and their paired difference over the shared epi
 (setting, map, policy) is one `evaluate` call, the numbers of `abmapper evaluate --seed 50000
 --set map_seed=M ...`; its episodes go to `DIR/<setting>-<map>-<policy>.jsonl` as they end, and
 a rerun skips the files already complete.
+
+`--trained-there SETTING=CHECKPOINT` adds, for that setting, the checkpoint trained there, on
+the same episodes: its success rate and the paired difference zero-shot minus trained-there
+(issue 17's target: within 1 point).
 """
 
 from __future__ import annotations
@@ -43,7 +48,11 @@ SEED = 50000
 
 
 def play(checkpoint: str, name: str, world: dict[str, Any], policy: str, args: Any) -> list:
-    """The episodes' success rates of one `evaluate` call, from its file when complete."""
+    """The episodes' success rates of one `evaluate` call, from its file when complete.
+
+    `policy` is `learned` (the zero-shot checkpoint), `there` (the checkpoint trained in this
+    setting, `checkpoint` then names it) or `lra_star`.
+    """
     rules = "-paper" if args.paper_rules else ""
     path = Path(args.out) / f"{name}{rules}-{world['map_seed']}-{policy}.jsonl"
     if path.is_file():
@@ -52,7 +61,7 @@ def play(checkpoint: str, name: str, world: dict[str, Any], policy: str, args: A
             return [r["success_rate"] for r in sorted(lines, key=lambda r: r["episode"])]
     maker = (
         (lambda: CheckpointPolicy(checkpoint, seed=SEED, yield_to_priority=args.paper_rules))
-        if policy == "learned"
+        if policy in ("learned", "there")
         else (lambda: LRAStarPolicy(seed=SEED))
     )
     partial = path.with_suffix(".part")
@@ -87,7 +96,20 @@ def main() -> None:
     parser.add_argument(
         "--paper-rules", action="store_true", help="the paper's conflict rule, the team yielding"
     )
+    parser.add_argument(
+        "--trained-there",
+        nargs="+",
+        default=[],
+        metavar="SETTING=CHECKPOINT",
+        help="the checkpoint trained in a setting, played beside the zero-shot one",
+    )
     args = parser.parse_args()
+    there = dict(item.split("=", 1) for item in args.trained_there)
+    unknown = sorted(set(there) - {name for name, _ in SETTINGS})
+    if unknown:
+        parser.error(
+            f"--trained-there: unknown setting {unknown}; known: {[n for n, _ in SETTINGS]}"
+        )
     Path(args.out).mkdir(parents=True, exist_ok=True)
 
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
@@ -97,19 +119,31 @@ def main() -> None:
             continue
         start = time.perf_counter()
         rates: dict[str, list[float]] = {"learned": [], "lra_star": []}
+        if name in there:
+            rates["there"] = []
         for map_seed in args.map_seeds:
             world = {**config, **(PAPER_RULES if args.paper_rules else RULES), "map_seed": map_seed}
             for policy in rates:
-                rates[policy] += play(args.checkpoint, name, world, policy, args)
+                checkpoint = there[name] if policy == "there" else args.checkpoint
+                rates[policy] += play(checkpoint, name, world, policy, args)
         learned, lra = (np.array(rates[p]) for p in ("learned", "lra_star"))
+        trained = np.array(rates.get("there", []))
+        there_columns = (
+            f"{interval(trained):>16}{interval(learned - trained):>16}"
+            if trained.size
+            else f"{'-':>16}{'-':>16}"
+        )
         row = (
             f"{name:<16}{interval(learned):>16}{interval(lra):>16}{interval(learned - lra):>16}"
-            f"{learned.size:>6}{time.perf_counter() - start:>8.0f}"
+            f"{there_columns}{learned.size:>6}{time.perf_counter() - start:>8.0f}"
         )
         rows.append(row)
         print(row, flush=True)
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(f"{'setting':<16}{'learned %':>16}{'LRA* %':>16}{'paired diff':>16}{'n':>6}{'s':>8}")
+    print(
+        f"{'setting':<16}{'zero-shot %':>16}{'LRA* %':>16}{'minus LRA*':>16}"
+        f"{'trained there %':>16}{'minus there':>16}{'n':>6}{'s':>8}"
+    )
     print("\n".join(rows))
 
 
