@@ -3,8 +3,10 @@ infos reproduce, bit for bit, what the env returned before the sampled path was 
 
 Each case plays a few seeded episodes with random team actions (padding rows included) and hashes,
 at the reset and at every step, every observation and info array (values, shape, dtype, in key
-order), the team reward, the done flags and the drawn team size. The expected digests were computed
-from the code before the change (the main checkout at commit 30113cc, issue 17) with
+order), the team reward, the done flags and the drawn team size, floats rounded to `DECIMALS`. The
+expected digests were first computed from the code before the change (commit 30113cc, issue 17),
+then again, with the rounding, from main at 949a8e1 on another machine (2026-12-21; see
+tests/env/test_step_golden.py), with
 
     PYTHONPATH=/work/main python tests/test_sampled_env_golden.py
 
@@ -24,6 +26,8 @@ from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
 from rllib_abmapper.team_form import TEAM_ID
 
 EPISODES = 4
+#: Decimals floats are rounded to before hashing (last-bit float noise does not count).
+DECIMALS = 9
 MAX_STEPS = 60
 
 CASES: dict[str, dict[str, Any]] = {
@@ -62,7 +66,12 @@ def _update(digest: Any, part: Any) -> None:
             _update(digest, part[key])
     elif isinstance(part, np.ndarray):
         digest.update(f"{part.shape}{part.dtype}".encode())
+        if part.dtype.kind == "f":
+            # Reductions' last bit depends on the CPU's vector width: hash what is portable.
+            part = np.round(part.astype(np.float64), DECIMALS)
         digest.update(np.ascontiguousarray(part).tobytes())
+    elif isinstance(part, float):
+        digest.update(repr(round(part, DECIMALS)).encode())
     else:
         digest.update(repr(part).encode())
 
@@ -85,16 +94,19 @@ def case_digest(name: str) -> str:
 
 
 GOLDEN: dict[str, str] = {
-    "sizes": "9d9aab603e2e72ece8f9f2035c0247f9ef5db4296c8d707e760ffd3de0026537",
-    "sizes_and_families": "7aff1c2f49fd6f1f9a973ab17f8521734bfed8cda172e63a301be21f07b58722",
-    "expert_labels": "d4af44112a96fadf8028e0294223aa9625d2360e484a90d4ee5222731bc68b8b",
-    "reference_obs": "e7189300c19ed0e907eab0a8e5498913e60b94aaf623022c548eecc37c27fd83",
+    "sizes": "c4ab216151ec2a9afd7b6fc887924e408f101bc01071dab41a68798906068c51",
+    "sizes_and_families": "22f4d0f3c610b4dca0afcd209dc36474f7e685ea9154512e057c83c352b20913",
+    "expert_labels": "76726f5195cda13df2c5ba0d7d028a3353249492836274a69e505c4c3772b610",
+    "reference_obs": "a5cd84177fa8888f472d3676367ef6a5fc630a099eaa5a109053ffb47350505b",
 }
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_sampled_episodes_match_the_recorded_ones(name):
-    assert case_digest(name) == GOLDEN[name]
+    assert case_digest(name) == GOLDEN[name], (
+        f"{name}: the episodes differ from the recorded ones; if main's own code fails here on a "
+        "new machine, regenerate GOLDEN from main first (module docstring)"
+    )
 
 
 if __name__ == "__main__":

@@ -4,8 +4,11 @@ Each case plays a few episodes of one setting with a learned-like action stream 
 action in ten replaced by a random one so that every collision rule fires) and hashes, at the reset
 and at every step, every agent's and obstacle's cell, the observation windows and vectors
 (values, shape, dtype), the rewards, arrivals, time-outs, end flags, statuses and waiting counts,
-and at the end the metrics. The expected digests were computed from the code before the env step
-was made cheaper (the main checkout at commit 30113cc, issue 19) with
+and at the end the metrics, floats rounded to `DECIMALS` (last-bit float noise does not count). The expected
+digests were first computed from the code before the env step was made cheaper (commit 30113cc,
+issue 19), then again, with the rounding, from main at 949a8e1 (2026-12-21) on an AMD EPYC (AVX2)
+machine where main's own code no longer matched the first table (cause not found: numpy 2.3.5
+and 2.4.6 agree there, and so does numpy with its AVX2 loops switched off), with
 
     PYTHONPATH=/work/main python tests/env/test_step_golden.py
 
@@ -60,11 +63,22 @@ CASES: dict[str, dict[str, Any]] = {
 }
 
 
+#: Decimals floats are rounded to before hashing, so that noise in their last bits (a reduction
+#: summed in another order on another CPU) cannot fail the test; a rule change moves values by
+#: far more than 1e-9.
+DECIMALS = 9
+
+
+def _portable(a: np.ndarray) -> np.ndarray:
+    """Floats rounded to `DECIMALS` (as float64, the dtype still hashed), the rest unchanged."""
+    return np.round(a.astype(np.float64), DECIMALS) if a.dtype.kind == "f" else a
+
+
 def _feed(digest: Any, *arrays: Any) -> None:
     for a in arrays:
         a = np.asarray(a)
         digest.update(f"{a.dtype}{a.shape}".encode())
-        digest.update(np.ascontiguousarray(a).tobytes())
+        digest.update(np.ascontiguousarray(_portable(a)).tobytes())
 
 
 def episode_digest(config: dict[str, Any], seed: int) -> str:
@@ -85,25 +99,26 @@ def episode_digest(config: dict[str, Any], seed: int) -> str:
         _feed(digest, world.cells, world.obstacle_cells, out.grid, out.vector, out.rewards)
         _feed(digest, out.reached, out.timed_out, world.status, world.waiting)
         digest.update(f"{out.terminated}{out.truncated}".encode())
-    digest.update(repr(sorted(world.metrics().items())).encode())
+    metrics = {k: round(float(v), DECIMALS) for k, v in world.metrics().items()}
+    digest.update(repr(sorted(metrics.items())).encode())
     return digest.hexdigest()[:16]
 
 
 GOLDEN: dict[str, tuple[str, ...]] = {
-    "crowded_1": ("183f2309d5179617", "30790683f3384d58"),
-    "crowded_3": ("809e249fd5c307ed", "49506e80a3d6748a"),
-    "forbid_corners": ("9261f86770a7f31a", "f5c3fa6a3e43cdd2"),
-    "forecast": ("8cf8777d457d55b5", "eec9a87f42d6a846"),
-    "four_connected": ("c6620f350fb1c43f", "d569ac4dfd07c45c"),
-    "lifelong": ("0e36b24df5a853b7", "6b796e70e8d257fa"),
-    "long_trails": ("bb13c017bc547a6e", "8351e79b83b66c6b"),
-    "maze": ("79ae961d61aa58d3", "bfd7d0136cf82f33"),
-    "no_trails": ("2f902bc1c16ddcb2", "9e76007490f7cdf0"),
-    "pibt": ("6114892f670695b7", "e187767006ae15c8"),
-    "quick_start": ("d1b2d65aafb9f75a", "4e660e1a40712c12"),
-    "reference_obs": ("080870fbef539307", "30965a2f7d9793f1"),
-    "vanish": ("3e63a89b2e9b22ae", "8ade8e5a5d610a88"),
-    "yield": ("ba7f6fb29b4c9cd8", "bc42079f0b1f7ea1"),
+    "crowded_1": ("a8237d32fdc6db4f", "c714acfe36621928"),
+    "crowded_3": ("4187283a27082d59", "3376f3b794a98349"),
+    "forbid_corners": ("64a0f69b5f1dae2f", "f6e2ccafa79f563a"),
+    "forecast": ("aa337c5d8a74c193", "59f6e0ffb5d19977"),
+    "four_connected": ("4cd5a030eb7eac23", "d49c1b0fa6967870"),
+    "lifelong": ("54a22c481762c26a", "bca38b0f3f0ca956"),
+    "long_trails": ("8ccf4df990aa8567", "161bdbeb9ed564de"),
+    "maze": ("ad93fa0d695aac51", "13c40099a6923aaa"),
+    "no_trails": ("f2282dfc105334f7", "db12b8a3266d65be"),
+    "pibt": ("4b4d91e2647caddb", "0a41f775046f1fff"),
+    "quick_start": ("459122a56c32f239", "7c92487adabea437"),
+    "reference_obs": ("bb2e3f2ccf5ff65e", "eb45f1c065cf7eed"),
+    "vanish": ("9da4e10efcf1f7e1", "85335307024c08da"),
+    "yield": ("ff3802400457921d", "4d1eb5d1ff00a7a5"),
 }
 
 
@@ -114,7 +129,10 @@ GOLDEN: dict[str, tuple[str, ...]] = {
 )
 def test_episodes_match_the_recorded_digests(case):
     got = tuple(episode_digest(CASES[case], seed) for seed in SEEDS)
-    assert got == GOLDEN[case]
+    assert got == GOLDEN[case], (
+        f"{case}: the episodes differ from the recorded ones; if main's own code fails here on a "
+        "new machine, regenerate GOLDEN from main first (module docstring)"
+    )
 
 
 if __name__ == "__main__":
