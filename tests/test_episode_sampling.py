@@ -110,6 +110,39 @@ def test_the_world_cache_is_bounded():
     assert len(sampler._worlds) == CACHE_SIZE
 
 
+def test_a_world_built_again_after_its_eviction_plays_the_same_episodes(monkeypatch):
+    """Rebuilt worlds skip the task check (done at their first build): nothing else changes."""
+    sampling = {"num_agents": [2, 3, 4], "map_seed": [0, 1]}
+
+    def episodes(env):
+        rng = np.random.default_rng(3)
+        out = []
+        for seed in range(16):
+            env.reset(seed=seed)
+            out += [o[POSITIONS].tobytes() + o["grid"].tobytes() for o, _, _ in play(env, rng)]
+        return out
+
+    kept = episodes(team_env(sampling=sampling))
+    # One world kept: almost every episode builds its world again, check skipped.
+    monkeypatch.setattr("rllib_abmapper.env.episode_sampling.CACHE_SIZE", 1)
+    env = team_env(sampling=sampling)
+    assert episodes(env) == kept
+    assert len(env._sampler._checked) == 6  # each setting checked once, at its first build
+
+
+def test_worlds_on_one_map_share_its_read_only_tables():
+    small, large = (GridWorld({"scenario": "crowded_1", "num_agents": n}) for n in (20, 50))
+    assert small.grid_map is large.grid_map
+    for table in ("_move_keys",):
+        assert getattr(small, table) is getattr(large, table)
+    assert small.obstacles._safe is large.obstacles._safe
+    assert small.observer._base is large.observer._base
+    with pytest.raises(ValueError, match="read-only"):
+        small.observer._base[0, 0, 0] = 0.0  # one world cannot change what the others read
+    # The shared base is copied into each world's own layers: drawing never reaches it.
+    assert small.observer._layers is not large.observer._layers
+
+
 @pytest.mark.parametrize(
     ("spec", "needle"),
     [

@@ -68,8 +68,11 @@ class DynamicObstacles:
         self._neighbours = grid_map.neighbours(oracle.connectivity, oracle.diagonal_corners)
         self._components = grid_map.components(oracle.connectivity, oracle.diagonal_corners)
         # The local re-plan's lookups: each move's cell (0 where blocked, masked by `_open`).
-        self._open = self._neighbours >= 0
-        self._safe = np.where(self._open, self._neighbours, 0)
+        moves = (oracle.connectivity, oracle.diagonal_corners)
+        self._open = grid_map.derived(("open_moves", *moves), lambda: self._neighbours >= 0)
+        self._safe = grid_map.derived(
+            ("safe_moves", *moves), lambda: np.where(self._open, self._neighbours, 0)
+        )
         self._key_tables = step_key_tables(grid_map.width)
 
     def reset(

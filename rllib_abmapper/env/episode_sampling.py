@@ -186,6 +186,9 @@ class EpisodeSampler:
         seed = base_cfg.seed
         self.rng = np.random.default_rng(None if seed is None else [seed, _STREAM])
         self._worlds: OrderedDict[tuple[tuple[str, Any], ...], GridWorld] = OrderedDict()
+        # Settings built once (tasks checked then): a world evicted and built again skips the
+        # check, which is deterministic in the setting.
+        self._checked: set[tuple[tuple[str, Any], ...]] = set()
 
     def largest_setting(self) -> dict[str, Any]:
         """The first candidate of every field, with the largest team and obstacle count."""
@@ -202,7 +205,10 @@ class EpisodeSampler:
         if world is None:
             if len(self._worlds) >= CACHE_SIZE:
                 self._worlds.popitem(last=False)
-            world = self._worlds[key] = _build(self.base, setting)
+            world = self._worlds[key] = _build(
+                self.base, setting, check_tasks=key not in self._checked
+            )
+            self._checked.add(key)
         else:
             self._worlds.move_to_end(key)
         return world
@@ -283,10 +289,12 @@ def check_episode_sampling(config: Mapping[str, Any]) -> None:
         _build(sampler.base, setting)
 
 
-def _build(base: Mapping[str, Any], setting: Mapping[str, Any]) -> GridWorld:
+def _build(
+    base: Mapping[str, Any], setting: Mapping[str, Any], check_tasks: bool = True
+) -> GridWorld:
     """The world of one drawn setting; its ConfigError names the setting."""
     try:
-        return GridWorld({**base, **setting})
+        return GridWorld({**base, **setting}, check_tasks=check_tasks)
     except ConfigError as err:
         detail = str(err).removeprefix("invalid environment config: ")
         drawn = ", ".join(f"{k}={v!r}" for k, v in setting.items())

@@ -14,8 +14,10 @@ whenever the target is).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from scipy import ndimage, sparse
@@ -133,6 +135,23 @@ class GridMap:
             table.setflags(write=False)
             self._cache[key] = table
         return self._cache[key]
+
+    def derived(self, key: tuple[Any, ...], build: Callable[[], np.ndarray]) -> np.ndarray:
+        """A read-only table computed from this map alone, built once and shared by its worlds.
+
+        Worlds on one map (an `episode_sampling` run builds one per drawn team size) share its
+        tables instead of each building and holding a copy: a world costs less to build and the
+        worlds stepped in turn touch less memory.
+
+        Args:
+            key: names the table and every argument `build` depends on besides the map.
+            build: computes the table; called on the first request for `key` only.
+        """
+        table = self._cache.get(key)
+        if table is None:
+            table = self._cache[key] = build()
+            table.setflags(write=False)
+        return table
 
     def move_graph(
         self,

@@ -148,6 +148,10 @@ class GridWorld:
 
     Args:
         config: an `env_config` dict (merged over its `scenario` preset) or an `EnvConfig`.
+        check_tasks: draw one set of tasks now, so that a setting whose tasks cannot be drawn
+            fails here rather than at the first reset. An owner that has already built a world
+            of the same config with the check (`EpisodeSampler`) turns it off: the check is
+            deterministic, and half of what a world on a known map costs to build.
 
     Example:
         >>> world = GridWorld({"scenario": "tiny", "seed": 0})
@@ -159,7 +163,9 @@ class GridWorld:
         (4,)
     """
 
-    def __init__(self, config: Mapping[str, Any] | EnvConfig | None = None):
+    def __init__(
+        self, config: Mapping[str, Any] | EnvConfig | None = None, *, check_tasks: bool = True
+    ):
         self.config = cfg = make_env_config(config)
         try:
             self.grid_map, fixed_starts, fixed_goals = build_map(cfg)
@@ -254,11 +260,14 @@ class GridWorld:
         # per-call overhead, so a property call or a rebuilt table shows in its cost).
         self._num_cells = gm.num_cells
         self._block = cfg.finished_agents == "block"
-        self._move_keys = move_keys(self._neighbours, gm)
+        self._move_keys = gm.derived(
+            ("move_keys", cfg.connectivity, cfg.diagonal_corners),
+            lambda: move_keys(self._neighbours, gm),
+        )
         self._spare = gm.num_cells + self._idx  # cells no agent can target: vertex test keys
         self.episode_over = True  # no episode until reset()
         # Fail now, not in the first reset on a remote worker, if tasks cannot be drawn.
-        if self._fixed is None:
+        if self._fixed is None and check_tasks:
             self._sample_tasks(np.random.default_rng(0))
 
     # ----------------------------------------------------------------------------------------

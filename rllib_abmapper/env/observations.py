@@ -109,7 +109,7 @@ class ObservationBuilder:
             self.vector_size += 1
             self.vector_low = np.append(self.vector_low, np.float32(0))
             self.vector_high = np.append(self.vector_high, np.float32(1))
-        h, w, r = grid_map.height, grid_map.width, radius
+        w, r = grid_map.width, radius
         c = self.num_channels
         ref = encoding == "reference"
         if ref:  # agents and obstacles share channel 1, path and sub-goal channel 2
@@ -119,9 +119,7 @@ class ObservationBuilder:
             self._path_ch, self._sub_ch = PATH_CHANNEL, SUBGOAL_CHANNEL
         self._path_value = 0.5 if ref else 1.0
         # (H+2r, W+2r, C) global layers; channel 0 starts as static + off-map.
-        self._base = np.zeros((h + 2 * r, w + 2 * r, c), dtype=np.float32)
-        self._base[..., 0] = 1.0
-        self._base[r : r + h, r : r + w, 0] = grid_map.obstacles
+        self._base = grid_map.derived(("observation_base", r, c), self._empty_layers)
         self._layers = self._base.copy()
         self._flat = self._layers.reshape(-1)
         # (H, W, C, V, V) view: the window of cell (row, col) is windows[row, col].
@@ -129,7 +127,9 @@ class ObservationBuilder:
         rows, cols = grid_map.cell_rows, grid_map.cell_cols
         self._rows, self._cols = rows, cols
         # Flat index of channel 0 of each map cell in the padded layers.
-        self._cell0 = ((rows + r) * (w + 2 * r) + (cols + r)) * c
+        self._cell0 = grid_map.derived(
+            ("observation_cell0", r, c), lambda: ((rows + r) * (w + 2 * r) + (cols + r)) * c
+        )
         # Trail value per lag: index 0 = now.
         self._lag_values = (
             1.0 - np.arange(trail_length + 1, dtype=np.float32) / (trail_length + 1)
@@ -228,6 +228,15 @@ class ObservationBuilder:
         if self.waiting_entry:
             vector[:, -1] = np.minimum(waiting, WAIT_SCALE) / WAIT_SCALE
         return grid, padded
+
+    def _empty_layers(self) -> np.ndarray:
+        """`(H+2r, W+2r, C)` layers with only the static map (and the off-map border) drawn."""
+        gm, r = self.grid_map, self.radius
+        h, w = gm.height, gm.width
+        base = np.zeros((h + 2 * r, w + 2 * r, self.num_channels), dtype=np.float32)
+        base[..., 0] = 1.0
+        base[r : r + h, r : r + w, 0] = gm.obstacles
+        return base
 
     def _window_rows(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """`(N, C, V, V)` windows centred on `(N,)` cells, or `(self.rows, C, V, V)` padded."""
