@@ -135,24 +135,54 @@ class DistanceOracle:
         return self.dist[row]
 
     def tables_without(
-        self, goals: np.ndarray, blocked: np.ndarray
+        self, goals: np.ndarray, blocked: np.ndarray, *, open_goals: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
         """Distance and next-cell tables of some goals on the map with extra cells blocked.
 
         Not cached: the blocked cells (finished agents, say) belong to one episode.
 
         Args:
-            goals: `(K,)` flat goal cells (a blocked goal is reached from nowhere).
+            goals: `(K,)` flat goal cells.
             blocked: `(H*W,)` bool, free cells no path may enter.
+            open_goals: what a blocked goal means (`distances_without`).
 
         Returns:
             `(dist, next)`, `(K, H*W)` int32 each, with the conventions of `dist`/`next`
             (blocked cells read `UNREACHABLE` and point at themselves).
         """
         goals = np.asarray(goals, dtype=np.int64).ravel()
-        graph = self.grid_map.move_graph(self.connectivity, blocked, self.diagonal_corners)
-        dist = self._distances(graph, goals)
+        dist = self.distances_without(goals, blocked, open_goals=open_goals)
         return dist, self._next_cells(dist, goals)
+
+    def distances_without(
+        self, goals: np.ndarray, blocked: np.ndarray, *, open_goals: bool = False
+    ) -> np.ndarray:
+        """`(K, H*W)` int32 moves from every cell to each goal with extra cells blocked.
+
+        Args:
+            goals: `(K,)` flat goal cells.
+            blocked: `(H*W,)` bool, free cells no path may enter (`UNREACHABLE` there).
+            open_goals: where something stands on a goal: False, the goal is reached from
+                nowhere (a finished agent's replan waits for it to clear: `AgentRoutes`); True,
+                the goal's own table treats it as free, the blocked cell walling only the other
+                goals' routes (a reroute around standing obstacles still heads for the goal
+                they stand on: `GuidedPIBTPolicy`).
+        """
+        goals = np.asarray(goals, dtype=np.int64).ravel()
+        walled = np.flatnonzero(blocked[goals]) if open_goals else np.empty(0, np.int64)
+        graph = self.grid_map.move_graph(self.connectivity, blocked, self.diagonal_corners)
+        if walled.size == 0:
+            return self._distances(graph, goals)
+        dist = np.empty((goals.size, self.grid_map.num_cells), dtype=np.int32)
+        clear = np.flatnonzero(~blocked[goals])
+        if clear.size:
+            dist[clear] = self._distances(graph, goals[clear])
+        for k in walled:  # rare: one graph each, only its own goal opened
+            own = blocked.copy()
+            own[goals[k]] = False
+            graph = self.grid_map.move_graph(self.connectivity, own, self.diagonal_corners)
+            dist[k] = self._distances(graph, goals[k : k + 1])[0]
+        return dist
 
     def _make_room(self, needed: int, live: np.ndarray) -> None:
         """Frees `needed` rows: forgets every goal neither in `live` nor pinned by a holder.

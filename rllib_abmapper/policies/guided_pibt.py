@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from rllib_abmapper.env.config import ConfigError
+from rllib_abmapper.env.distance_fields import UNREACHABLE
 from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.pibt_shield import slack_priority
@@ -41,7 +42,6 @@ __all__ = [
     "ORDERS",
     "PRIORITIES",
     "GuidedPIBTPolicy",
-    "distance_avoiding",
     "obstacle_crowding",
     "stuck_priority",
 ]
@@ -97,33 +97,6 @@ def obstacle_crowding(grid_map: GridMap, obstacle_cells: np.ndarray, radius: int
     k = 2 * radius + 1
     box = c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]  # (H, W)
     return box.reshape(-1)
-
-
-def distance_avoiding(neighbours: np.ndarray, goal: int, walls: np.ndarray) -> np.ndarray:
-    """`(H*W,)` moves from each cell to `goal` avoiding `walls` (`inf` where cut off).
-
-    Breadth-first from the goal over the move table (moves are symmetric), one frontier at a
-    time, vectorized over the frontier.
-
-    Args:
-        neighbours: `(H*W, A)` move table (`GridMap.neighbours`, -1 for a blocked move).
-        goal: the flat goal cell (never a wall).
-        walls: `(H*W,)` bool, cells no route may enter.
-    """
-    dist = np.full(len(neighbours), np.inf)
-    dist[goal] = 0.0
-    seen = walls.copy()
-    seen[goal] = True
-    frontier, d = np.array([goal]), 0
-    while frontier.size:
-        d += 1
-        nxt = neighbours[frontier, 1:].ravel()
-        nxt = np.unique(nxt[nxt >= 0])
-        nxt = nxt[~seen[nxt]]
-        seen[nxt] = True
-        dist[nxt] = d
-        frontier = nxt
-    return dist
 
 
 def _rank01(values: np.ndarray) -> np.ndarray:
@@ -295,11 +268,16 @@ class GuidedPIBTPolicy:
         if world.config.finished_agents == "block":
             walls[cells[~world.active]] = True
         out = preferences.copy()
-        for i in np.flatnonzero(stand_off):  # a few agents a step, not all
-            around = distance_avoiding(world.neighbours, int(world.goals[i]), walls)
-            if not np.isfinite(around[cells[i]]):
+        who = np.flatnonzero(stand_off)  # a few agents a step, not all
+        if who.size == 0:
+            return out
+        # An obstacle standing on an agent's goal walls the others' routes, not the way to it.
+        around = world.oracle.distances_without(world.goals[who], walls, open_goals=True)
+        around = np.where(around < UNREACHABLE, around, np.inf)
+        for k, i in enumerate(who):
+            if not np.isfinite(around[k, cells[i]]):
                 continue  # walled in for now: LRA*'s own scores, so that it can still be pushed
-            out[i] -= np.where(cand[i] >= 0, around[safe[i]] - dist[i], 0.0)
+            out[i] -= np.where(cand[i] >= 0, around[k, safe[i]] - dist[i], 0.0)
         return out
 
     def _order(self, lra_pref: np.ndarray, probs: np.ndarray) -> np.ndarray:

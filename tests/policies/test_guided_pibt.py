@@ -11,7 +11,6 @@ from rllib_abmapper.env.pibt_shield import slack_priority
 from rllib_abmapper.evaluation import evaluate
 from rllib_abmapper.policies.guided_pibt import (
     GuidedPIBTPolicy,
-    distance_avoiding,
     obstacle_crowding,
     stuck_priority,
 )
@@ -68,29 +67,6 @@ def test_obstacle_crowding_counts_the_obstacles_in_each_cells_square(obstacles, 
         np.abs(cols[:, None] - cols[cells][None]) <= radius
     )
     np.testing.assert_array_equal(counts, near.sum(1))
-
-
-TABLE = GridWorld(WORLD).neighbours
-
-
-@settings(max_examples=30, deadline=None)
-@given(
-    st.sampled_from(GRID.free_cells.tolist()),
-    st.lists(st.sampled_from(GRID.free_cells.tolist()), max_size=60),
-)
-def test_distance_avoiding_is_the_shortest_way_around_the_walls(goal, wall_cells):
-    walls = np.zeros(GRID.num_cells, dtype=bool)
-    walls[wall_cells] = True
-    walls[goal] = False
-    around = distance_avoiding(TABLE, goal, walls)
-    free = distance_avoiding(TABLE, goal, np.zeros_like(walls))
-    reached = np.flatnonzero(np.isfinite(around))
-    assert not walls[reached].any() and around[goal] == 0
-    assert (around[reached] >= free[reached]).all()  # walls never make a way shorter
-    # Every reached cell but the goal has a move onto a cell one step closer (a true BFS).
-    steps = TABLE[reached, 1:]
-    closer = np.where(steps >= 0, around[np.maximum(steps, 0)], np.inf).min(1)
-    np.testing.assert_array_equal(closer[reached != goal], around[reached][reached != goal] - 1)
 
 
 def test_rerouting_around_standing_obstacles_changes_play_without_agent_collisions():
