@@ -20,8 +20,10 @@ Keys (defaults in `DEFAULTS`): `episodes` (per map, >= 1), `map_seeds` (distinct
 the training `map_seed`), `seed` (>= 0), `baseline` (a classical policy of `abmapper evaluate
 --policy`, or null for none), `greedy` (false: sampled actions), `shield` (`none`: the learned
 team acts alone and an `lra_star` baseline yields, its default; `yield` or `pibt`: both act
-through that shield, the `--shield` of `abmapper evaluate`), `yield_conflicts` (false; true is
-the old spelling of `shield: yield`), `set` (env_config overrides of the evaluation).
+through that shield, the `--shield` of `abmapper evaluate`), `shield_priority` (`slack`, or
+`stuck`: the `--shield-priority` of the `lra_star` baseline with `shield: pibt`),
+`reroute_after` (0, or K >= 1: its `--reroute-after`), `yield_conflicts` (false; true is the old
+spelling of `shield: yield`), `set` (env_config overrides of the evaluation).
 `check_final_evaluation` checks them before Ray starts (called by `tuned_yaml`);
 `run_final_evaluations` runs them after training (called by `abmapper train`).
 """
@@ -67,9 +69,13 @@ DEFAULTS: dict[str, Any] = {
     "baseline": "lra_star",
     "greedy": False,
     "shield": "none",
+    "shield_priority": "slack",
+    "reroute_after": 0,
     "yield_conflicts": False,
     "set": {},
 }
+#: Who chooses first in an `lra_star` baseline's PIBT shield (`abmapper evaluate --shield-priority`).
+SHIELD_PRIORITIES = ("slack", "stuck")
 #: Classical policies a baseline can name (those of `abmapper evaluate --policy`).
 BASELINES = ("lra_star", "lra_star_no_yield", "random")
 #: env_config keys that change rewards or what training sees, not the episodes: left out of the
@@ -92,6 +98,8 @@ class FinalEvaluation:
         greedy: the learned policy takes its most likely actions (else it samples).
         shield: the shield the learned team (and an `lra_star` baseline, unless `none`) acts
             through: `none`, `yield` or `pibt` (`policies.shielding.SHIELDS`).
+        shield_priority: who chooses first in the `lra_star` baseline's PIBT shield.
+        reroute_after: the `lra_star` baseline's reroute around standing obstacles (0: off).
         env_config: the evaluation world without `map_seed` (the training one, `set:` applied,
             `TRAINING_ONLY` keys removed).
     """
@@ -103,6 +111,8 @@ class FinalEvaluation:
     greedy: bool
     shield: str
     env_config: dict[str, Any] = field(default_factory=dict)
+    shield_priority: str = "slack"
+    reroute_after: int = 0
 
     def world(self, map_seed: int) -> dict[str, Any]:
         """The env_config of the evaluation on map `map_seed`."""
@@ -180,6 +190,21 @@ def check_final_evaluation(
                 "give one of the two"
             )
         shield = "yield"
+    priority, reroute = spec["shield_priority"], spec["reroute_after"]
+    if priority not in SHIELD_PRIORITIES:
+        errors.append(
+            f"{where}.shield_priority: unknown priority {priority!r}; allowed: "
+            f"{', '.join(SHIELD_PRIORITIES)}"
+        )
+    if not _is_int(reroute, 0):
+        errors.append(f"{where}.reroute_after: expected an integer >= 0 (0: off), got {reroute!r}")
+    for key, used in (("shield_priority", priority == "stuck"), ("reroute_after", reroute)):
+        # As `abmapper evaluate`: the options of LRA*'s PIBT shield, not of the learned team's.
+        if used and (shield != "pibt" or baseline != "lra_star"):
+            errors.append(
+                f"{where}.{key}: for baseline: lra_star with shield: pibt only; got baseline: "
+                f"{baseline}, shield: {shield}"
+            )
     overrides = spec["set"]
     if not isinstance(overrides, Mapping):
         errors.append(f"{where}.set: expected a mapping of env_config keys, got {overrides!r}")
@@ -251,6 +276,8 @@ def check_final_evaluation(
         greedy=spec["greedy"],
         shield=shield,
         env_config=world,
+        shield_priority=priority,
+        reroute_after=reroute,
     )
 
 
@@ -303,6 +330,11 @@ def rerun_command(
         words += ["--greedy"] if evaluation.greedy else []
     if evaluation.shield != "none" and policy in ("checkpoint", "lra_star"):
         words += ["--shield", evaluation.shield]
+    if policy == "lra_star":
+        if evaluation.shield_priority != "slack":
+            words += ["--shield-priority", evaluation.shield_priority]
+        if evaluation.reroute_after:
+            words += ["--reroute-after", str(evaluation.reroute_after)]
     for key, value in world.items():
         words += ["--set", f"{key}={_yaml_value(value)}"]
     line = " ".join(shlex.quote(w) for w in words)
@@ -373,12 +405,20 @@ def format_report(
     return "\n".join(lines)
 
 
-def _baseline_policy(name: str, seed: int, shield: str) -> Policy:
+def _baseline_policy(evaluation: FinalEvaluation) -> Policy:
+    """The baseline, built as `abmapper evaluate` builds it from the printed command."""
     from rllib_abmapper.evaluation import RandomPolicy
     from rllib_abmapper.policies.lra_star import LRAStarPolicy
 
+    name, seed, shield = evaluation.baseline, evaluation.seed, evaluation.shield
     if name == "random":
         return RandomPolicy(seed=seed)
+    if evaluation.shield_priority != "slack" or evaluation.reroute_after:
+        from rllib_abmapper.policies.guided_pibt import GuidedPIBTPolicy
+
+        return GuidedPIBTPolicy(
+            priority=evaluation.shield_priority, reroute_after=evaluation.reroute_after
+        )
     if name == "lra_star" and shield != "none":
         return LRAStarPolicy(shield=shield, seed=seed)
     return LRAStarPolicy(yield_to_priority=name == "lra_star", seed=seed)
@@ -420,9 +460,7 @@ def run_final_evaluation(
 
     makers: dict[str, Callable[[], Policy]] = {f"learned ({ckpt_dir.name})": learned}
     if evaluation.baseline is not None:
-        makers[evaluation.baseline] = lambda: _baseline_policy(
-            evaluation.baseline, seed, evaluation.shield
-        )
+        makers[evaluation.baseline] = lambda: _baseline_policy(evaluation)
     reports = {label: EvaluationReport() for label in makers}
     per_map: dict[str, list[float]] = {label: [] for label in makers}
     result: dict[str, Any] = {

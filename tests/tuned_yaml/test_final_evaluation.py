@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rllib_abmapper import cli, tuned_yaml
+from rllib_abmapper import cli, final_evaluation, tuned_yaml
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.final_evaluation import (
     DEFAULTS,
@@ -68,6 +68,31 @@ def test_quick_start_yaml_compares_with_lra_star_on_maps_it_never_trained_on():
             None,
             {},
             "final_evaluation.yield_conflicts: true is shield: yield, but shield is 'pibt'",
+        ),
+        (
+            {"shield": "pibt", "shield_priority": "stuk"},
+            None,
+            {},
+            "final_evaluation.shield_priority: unknown priority 'stuk'; allowed: slack, stuck",
+        ),
+        (
+            {"shield": "pibt", "reroute_after": -1},
+            None,
+            {},
+            "final_evaluation.reroute_after: expected an integer >= 0 (0: off), got -1",
+        ),
+        (
+            {"shield_priority": "stuck"},
+            None,
+            {},
+            "final_evaluation.shield_priority: for baseline: lra_star with shield: pibt only; "
+            + "got baseline: lra_star, shield: none",
+        ),
+        (
+            {"shield": "pibt", "baseline": "random", "reroute_after": 2},
+            None,
+            {},
+            "final_evaluation.reroute_after: for baseline: lra_star with shield: pibt only",
         ),
         ({"episode": 5}, None, {}, "unknown key 'episode'; allowed: episodes, map_seeds"),
         ({"set": {"num_agent": 3}}, None, {}, "env_config.num_agent: unknown key"),
@@ -180,6 +205,23 @@ def test_printed_command_sets_exactly_the_evaluation_world(world):
     )
     assert (baseline.policy, baseline.shield) == ("lra_star", "pibt")
     assert "--shield" not in rerun_command(evaluation, "random", 100)
+
+
+def test_shield_priority_and_reroute_reach_the_baseline_and_its_printed_command():
+    raw = {"shield": "pibt", "shield_priority": "stuck", "reroute_after": 2}
+    (exp,) = tuned_yaml.parse_experiments(_experiment(raw, None), "f.yaml")
+    evaluation = exp.final_evaluation
+    assert (evaluation.shield_priority, evaluation.reroute_after) == ("stuck", 2)
+    words = shlex.split(rerun_command(evaluation, "lra_star", 100))
+    args = cli.build_parser().parse_args(words[1:])
+    assert (args.shield, args.shield_priority, args.reroute_after) == ("pibt", "stuck", 2)
+    # The learned team's command takes neither (they are LRA*'s shield options).
+    assert "--reroute-after" not in rerun_command(evaluation, "checkpoint", 100)
+    # The baseline plays what the printed command plays.
+    played, rerun = final_evaluation._baseline_policy(evaluation), cli._make_policy(args)
+    assert type(played) is type(rerun)
+    assert (played.priority, played.reroute_after) == (rerun.priority, rerun.reroute_after)
+    assert (played.priority, played.reroute_after) == ("stuck", 2)
 
 
 def test_yield_conflicts_is_the_old_spelling_of_shield_yield():
