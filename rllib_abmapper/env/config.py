@@ -101,9 +101,6 @@ class EnvConfig(BaseModel):
     # "yield": a random priority lets one go, the others stay (not in the paper);
     # "pibt": a PIBT shield executes the proposed moves (env/pibt_shield.py; not in the paper).
     agent_conflicts: Literal["fail", "yield", "pibt"] = "fail"
-    # Who chooses first in that shield: "slack" (least slack first) or "stuck" (slack, raised for
-    # agents whose route has not got shorter for a while: env/pibt_shield.py, stuck_priority).
-    pibt_priority: Literal["slack", "stuck"] = "slack"
     obs_radius: int = Field(7, ge=3, le=15)  # the sub-goal, 3 cells ahead, must be in view
     observation: Literal["default", "reference"] = "default"
     trail_length: int = Field(3, ge=0, le=8)
@@ -161,12 +158,6 @@ class EnvConfig(BaseModel):
     def _one_map_source(self) -> EnvConfig:
         if self.map_file is not None and self.map_ascii is not None:
             raise ValueError("give at most one of map_file and map_ascii")
-        if self.pibt_priority != "slack" and self.agent_conflicts != "pibt":
-            raise ValueError(
-                f"pibt_priority: {self.pibt_priority} orders the PIBT shield, but "
-                f"agent_conflicts is {self.agent_conflicts}; set agent_conflicts: pibt or "
-                "pibt_priority: slack"
-            )
         if self.forecast_steps and self.observation != "default":
             raise ValueError(
                 "forecast_steps needs observation: default (the reference layout has no forecast "

@@ -30,10 +30,8 @@ cells units hold stay failures.
 With `agent_conflicts="pibt"` (not in the paper) the policy proposes and a PIBT shield
 (`env/pibt_shield.py`) executes: each agent takes its proposed action if it is free, else its
 other moves ordered by route distance (staying before a move that gains nothing), in the order
-of slack priorities (budget left minus route distance, ties drawn each step; with
-`pibt_priority="stuck"` raised by `STUCK_WEIGHT` a step for agents whose route distance has not
-reached a new low for more than `STUCK_AFTER` steps, as `GuidedPIBTPolicy(priority="stuck")`
-does), and an agent that wants a lower-priority agent's cell makes it move away. The shield sees what is known before the
+of slack priorities (budget left minus route distance, ties drawn each step), and an agent that
+wants a lower-priority agent's cell makes it move away. The shield sees what is known before the
 move (every agent's cell, the obstacles' cells), so agents never collide with each other nor
 enter a cell a unit holds; a move into a cell an obstacle enters in this step still fails.
 Rewards are those of the executed action.
@@ -61,13 +59,7 @@ from rllib_abmapper.env.map_generator import generate_map
 from rllib_abmapper.env.move_conflicts import contested, crossed, move_keys, yield_moves
 from rllib_abmapper.env.observations import ObservationBuilder
 from rllib_abmapper.env.obstacle_forecast import MotionModel, ObstacleForecast
-from rllib_abmapper.env.pibt_shield import (
-    STUCK_AFTER,
-    STUCK_WEIGHT,
-    pibt_actions,
-    slack_priority,
-    stuck_priority,
-)
+from rllib_abmapper.env.pibt_shield import pibt_actions, slack_priority
 from rllib_abmapper.env.task_sampling import check_fixed_tasks, sample_centre, sample_near_goal
 
 
@@ -345,9 +337,6 @@ class GridWorld:
         self.arrival = np.full(n, -1, dtype=np.int64)
         self.waiting = np.zeros(n, dtype=np.int64)  # steps on the current cell
         self.collisions = np.zeros((3, n), dtype=np.int64)  # static, dynamic, agent
-        # `pibt_priority="stuck"`: each agent's shortest route distance so far and the steps since.
-        self._best_remaining: np.ndarray | None = None
-        self._stuck = np.zeros(n, dtype=np.int64)
         self.episode_over = False
         self._update_path()
         return self._observe()
@@ -594,9 +583,6 @@ class GridWorld:
         self.initial_distance[who] = distance
         self.budget[who] = np.maximum(1, np.ceil(self.config.budget_factor * distance))
         self.goal_start[who] = self.t
-        if self._best_remaining is not None:  # the stuck count starts over with the new route
-            self._best_remaining[who] = distance
-            self._stuck[who] = 0
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         return check_actions(
@@ -624,21 +610,9 @@ class GridWorld:
         blocked = np.zeros(self.grid_map.num_cells, dtype=bool)
         blocked[obstacle_before] = True
         blocked[pos[blocking & ~active]] = True
-        remaining = self.routes.distance(pos)
-        uniforms = self.rng.random(self.num_agents)
-        if self.config.pibt_priority == "stuck":
-            best = self._best_remaining
-            if best is not None:  # counted at each shield call, as the policy counts its calls
-                self._stuck = np.where(remaining < best, 0, self._stuck + 1)
-                remaining_low = np.minimum(best, remaining)
-            else:
-                remaining_low = remaining.copy()
-            self._best_remaining = remaining_low
-            priority = stuck_priority(
-                self.budget - self.t, remaining, self._stuck, uniforms, STUCK_AFTER, STUCK_WEIGHT
-            )
-        else:
-            priority = slack_priority(self.budget - self.t, remaining, uniforms)
+        priority = slack_priority(
+            self.budget - self.t, self.routes.distance(pos), self.rng.random(self.num_agents)
+        )
         return pibt_actions(
             pos, preference, priority, self._neighbours, self.grid_map, blocked, active
         )

@@ -30,14 +30,7 @@ import numpy as np
 from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.move_conflicts import crossing_keys
 
-__all__ = [
-    "STUCK_AFTER",
-    "STUCK_WEIGHT",
-    "obstacle_pushes",
-    "pibt_actions",
-    "slack_priority",
-    "stuck_priority",
-]
+__all__ = ["obstacle_pushes", "pibt_actions", "slack_priority"]
 
 #: Stands for "less preferred than any finite preference" (a stay that is the last resort).
 _LAST = np.finfo(np.float64).min
@@ -59,37 +52,6 @@ def slack_priority(
     """
     slack = np.asarray(budget_left, dtype=np.float64) - np.asarray(remaining, dtype=np.float64)
     return uniforms - slack
-
-
-#: `stuck_priority`'s defaults: 8 steps, 5 slack units a step (the best of six settings for LRA*
-#: + PIBT on crowded I tuning maps, docs/results.md).
-STUCK_AFTER = 8
-STUCK_WEIGHT = 5.0
-
-
-def stuck_priority(
-    budget_left: np.ndarray,
-    remaining: np.ndarray,
-    stuck: np.ndarray,
-    uniforms: np.ndarray,
-    after: int,
-    weight: float,
-) -> np.ndarray:
-    """`(N,)` slack priorities, raised for agents whose route has not improved for a while.
-
-    Args:
-        budget_left: `(N,)` steps each agent has left.
-        remaining: `(N,)` moves left on each agent's route.
-        stuck: `(N,)` steps since each agent's route distance last reached a new minimum.
-        uniforms: `(N,)` draws in [0, 1) that break ties.
-        after: steps without progress before the raise starts.
-        weight: slack units gained per further step without progress.
-
-    Returns:
-        `(N,)` float64, `slack_priority + weight * max(stuck - after, 0)`.
-    """
-    raise_by = weight * np.maximum(np.asarray(stuck, dtype=np.float64) - after, 0.0)
-    return slack_priority(budget_left, remaining, uniforms) + raise_by
 
 
 def obstacle_pushes(

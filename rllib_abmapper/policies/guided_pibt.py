@@ -33,12 +33,7 @@ from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.distance_fields import UNREACHABLE
 from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.grid_world import GridWorld
-from rllib_abmapper.env.pibt_shield import (
-    STUCK_AFTER,
-    STUCK_WEIGHT,
-    slack_priority,
-    stuck_priority,
-)
+from rllib_abmapper.env.pibt_shield import slack_priority
 from rllib_abmapper.policies import episode_generators
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
 from rllib_abmapper.policies.shielding import pibt_team
@@ -56,6 +51,31 @@ ORDERS = ("lra_star", "learned", "go_wait", "confident")
 #: Who chooses first (module docstring).
 PRIORITIES = ("slack", "stuck", "value", "q_gap", "slack_q_gap", "slack_confidence")
 _NEED_CRITIC = ("value", "q_gap", "slack_q_gap")
+
+
+def stuck_priority(
+    budget_left: np.ndarray,
+    remaining: np.ndarray,
+    stuck: np.ndarray,
+    uniforms: np.ndarray,
+    after: int,
+    weight: float,
+) -> np.ndarray:
+    """`(N,)` slack priorities, raised for agents whose route has not improved for a while.
+
+    Args:
+        budget_left: `(N,)` steps each agent has left.
+        remaining: `(N,)` moves left on each agent's route.
+        stuck: `(N,)` steps since each agent's route distance last reached a new minimum.
+        uniforms: `(N,)` draws in [0, 1) that break ties.
+        after: steps without progress before the raise starts.
+        weight: slack units gained per further step without progress.
+
+    Returns:
+        `(N,)` float64, `slack_priority + weight * max(stuck - after, 0)`.
+    """
+    raise_by = weight * np.maximum(np.asarray(stuck, dtype=np.float64) - after, 0.0)
+    return slack_priority(budget_left, remaining, uniforms) + raise_by
 
 
 def obstacle_crowding(grid_map: GridMap, obstacle_cells: np.ndarray, radius: int) -> np.ndarray:
@@ -129,8 +149,8 @@ class GuidedPIBTPolicy:
         checkpoint: str | Path | None = None,
         order: str = "lra_star",
         priority: str = "slack",
-        stuck_after: int = STUCK_AFTER,
-        stuck_weight: float = STUCK_WEIGHT,
+        stuck_after: int = 8,
+        stuck_weight: float = 5.0,
         stay_above: float = 0.5,
         confident_above: float = 0.9,
         agitation: float = 0.4,

@@ -5,16 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.grid_map import GridMap
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.env.move_conflicts import crossing_keys
-from rllib_abmapper.env.pibt_shield import (
-    STUCK_AFTER,
-    obstacle_pushes,
-    pibt_actions,
-    slack_priority,
-)
+from rllib_abmapper.env.pibt_shield import obstacle_pushes, pibt_actions, slack_priority
 from tests.grid_helpers import DOWN, RIGHT, STAY, UP, act, pos, scripted
 
 
@@ -246,36 +240,3 @@ def test_pibt_world_executes_a_free_proposal_and_replaces_a_blocked_one():
     world = scripted("...\n...\n...", [(2, 0), (0, 2)], [(0, 0), (2, 2)], agent_conflicts="pibt")
     act(world, UP, DOWN)
     assert (pos(world, 0), pos(world, 1)) == ((1, 0), (1, 2))
-
-
-def _played(world, seed, steps):
-    """Cells after each of `steps` random-proposal steps of one seeded episode (fewer if over)."""
-    world.reset(seed=seed)
-    rng, cells = np.random.default_rng(seed), []
-    while not world.episode_over and len(cells) < steps:
-        world.step(rng.integers(0, world.num_actions, world.num_agents))
-        cells.append(world.cells.copy())
-    return cells
-
-
-def test_stuck_priority_raises_agents_only_after_they_made_no_progress_for_8_steps():
-    """`pibt_priority: stuck` orders the env's shield as `--shield-priority stuck` orders LRA*'s:
-    slack until an agent's route has not got shorter for `STUCK_AFTER` steps, then it rises."""
-    cfg = {"scenario": "crowded_1", "agent_conflicts": "pibt", "map_seed": 3}
-    slack, stuck = GridWorld(cfg), GridWorld({**cfg, "pibt_priority": "stuck"})
-    differ = 0
-    for seed in range(10):
-        a, b = _played(slack, seed, 120), _played(stuck, seed, 120)
-        # Nobody can be stuck for more than 8 steps in the first 9 shield calls: same moves.
-        for step in range(STUCK_AFTER + 1):
-            np.testing.assert_array_equal(a[step], b[step])
-        differ += len(a) != len(b) or any((x != y).any() for x, y in zip(a, b, strict=False))
-        assert stuck.metrics()["agent_collisions"] == 0
-    assert differ >= 1  # then the raised agents go first and the episodes part
-
-
-def test_pibt_priority_needs_the_pibt_shield_and_names_its_values():
-    with pytest.raises(ConfigError, match=r"pibt_priority: stuck orders the PIBT shield, but"):
-        GridWorld({"scenario": "tiny", "pibt_priority": "stuck"})
-    with pytest.raises(ConfigError, match=r"env_config.pibt_priority: Input should be 'slack' or"):
-        GridWorld({"scenario": "tiny", "agent_conflicts": "pibt", "pibt_priority": "stuk"})
