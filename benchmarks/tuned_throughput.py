@@ -152,14 +152,40 @@ def worker(path: Path, iterations: int, overrides: dict, profile_dir: str | None
     }
 
 
-def learner_ab(path: Path, rounds: int, overrides: dict) -> None:
+def learner_variants(learner, ab: str) -> dict:
+    """`--ab` sets: variant name -> a function that puts the Learner into that variant."""
+    import functools
+
+    from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+
+    def setter(iterator=None, precision="fp32", threads=1):
+        def apply():
+            if iterator is None:
+                learner.__dict__.pop("_create_iterator_if_necessary", None)
+            else:
+                learner._create_iterator_if_necessary = iterator
+            learner.precision, learner.threads = precision, threads
+
+        return apply
+
+    if ab == "precision":
+        rllib_iterator = functools.partial(PPOTorchLearner._create_iterator_if_necessary, learner)
+        return {
+            "rllib-fp32": setter(rllib_iterator),
+            "gathered-fp32": setter(),
+            "gathered-bf16": setter(precision="bf16"),
+        }
+    if ab == "threads":
+        return {"threads-1": setter(threads=1), "threads-2": setter(threads=2)}
+    raise SystemExit(f"tuned_throughput: --ab must be precision or threads, got {ab!r}")
+
+
+def learner_ab(path: Path, rounds: int, overrides: dict, ab: str = "precision") -> None:
     """Prints the Learner's robot-steps/s on one batch under each variant (module docstring)."""
     import copy
-    import functools
 
     import ray
     import torch
-    from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 
     import rllib_abmapper
     from rllib_abmapper.env.config import make_env_config
@@ -181,23 +207,12 @@ def learner_ab(path: Path, rounds: int, overrides: dict) -> None:
     algo.train()
     algo.learner_group.update = update
     steps = sum(e.env_steps() for e in captured["episodes"])
-    rllib_iterator = functools.partial(PPOTorchLearner._create_iterator_if_necessary, learner)
-    variants = {
-        "rllib-fp32": (rllib_iterator, "fp32"),
-        "gathered-fp32": (None, "fp32"),
-        "gathered-bf16": (None, "bf16"),
-    }
+    variants = learner_variants(learner, ab)
     rates: dict[str, list[float]] = {name: [] for name in variants}
     try:
         for r in range(rounds):
-            for name, (iterator, precision) in (
-                variants.items() if r % 2 == 0 else reversed(variants.items())
-            ):
-                if iterator is None:
-                    learner.__dict__.pop("_create_iterator_if_necessary", None)
-                else:
-                    learner._create_iterator_if_necessary = iterator
-                learner.precision = precision
+            for name in variants if r % 2 == 0 else reversed(variants):
+                variants[name]()
                 kwargs = copy.deepcopy(captured)
                 start = time.perf_counter()
                 update(**kwargs)
@@ -208,7 +223,7 @@ def learner_ab(path: Path, rounds: int, overrides: dict) -> None:
     finally:
         algo.stop()
         ray.shutdown()
-    base = statistics.median(rates["rllib-fp32"])
+    base = statistics.median(next(iter(rates.values())))
     print(
         f"{path.stem} ({robots} robots, {steps} env steps): Learner robot-steps/s, "
         f"median of {rounds}"
@@ -251,6 +266,9 @@ def main() -> int:
     )
     parser.add_argument("--profile", metavar="DIR", help="cProfile one iteration per YAML")
     parser.add_argument("--learner-ab", action="store_true", help="Learner variants, in-process")
+    parser.add_argument(
+        "--ab", default="precision", help="--learner-ab variants: precision or threads"
+    )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -260,7 +278,7 @@ def main() -> int:
     if args.learner_ab:
         print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}", flush=True)
         for name in args.yamls:
-            learner_ab(yaml_path(name), args.rounds, _parse_sets(args.set))
+            learner_ab(yaml_path(name), args.rounds, _parse_sets(args.set), args.ab)
         print(f"load after: {os.getloadavg()[0]:.2f}")
         return 0
     if args.profile:

@@ -19,6 +19,7 @@ from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
     ABMapperTorchRLModule,
     parse_model_config,
 )
+from rllib_abmapper.algorithms.team.learner_threads import is_learner_threads
 from rllib_abmapper.algorithms.team.team_config import (
     TEAM_POLICY,
     is_lr_or_schedule,
@@ -68,6 +69,7 @@ class ABMapperConfig(PPOConfig):
         self.actor_weight = "advantage"
         self.imitation_coeff = 0.0
         self.learner_precision = "fp32"
+        self.learner_threads = "auto"
         self.entropy_coeff = 0.01
         self.use_kl_loss = False
         self.vf_loss_coeff = 0.5
@@ -88,6 +90,7 @@ class ABMapperConfig(PPOConfig):
         actor_weight: str = NotProvided,
         imitation_coeff: float | list = NotProvided,
         learner_precision: str = NotProvided,
+        learner_threads: int | str = NotProvided,
         **kwargs: Any,
     ) -> ABMapperConfig:
         """PPO's training settings plus the actor/critic learning rates, tau and the loss.
@@ -98,6 +101,9 @@ class ABMapperConfig(PPOConfig):
         `learner_precision` (`LEARNER_PRECISIONS`, default `fp32`): `bf16` runs the Learner's
         gradient steps under bfloat16 autocast (opt-in: faster where the CPU or GPU has bf16
         matrix units, the losses differ by rounding).
+        `learner_threads` (`auto` or an int >= 1): torch threads during the Learner's update only
+        (`algorithms.team.learner_threads`); `auto` is the CPUs Ray reserved for the Learner's
+        process (1 with the defaults).
         """
         super().training(**kwargs)
         for name, value in (
@@ -108,6 +114,7 @@ class ABMapperConfig(PPOConfig):
             ("actor_weight", actor_weight),
             ("imitation_coeff", imitation_coeff),
             ("learner_precision", learner_precision),
+            ("learner_threads", learner_threads),
         ):
             if value is not NotProvided:
                 setattr(self, name, value)
@@ -138,6 +145,10 @@ class ABMapperConfig(PPOConfig):
         if self.learner_precision not in LEARNER_PRECISIONS:
             errors.append(
                 f"learner_precision: {self.learner_precision!r} is not one of {LEARNER_PRECISIONS}"
+            )
+        if not is_learner_threads(self.learner_threads):
+            errors.append(
+                f"learner_threads: must be 'auto' or an int >= 1, got {self.learner_threads!r}"
             )
         if not 0.0 < self.tau <= 1.0:
             errors.append(f"tau: must be in (0, 1], got {self.tau!r}")

@@ -19,7 +19,8 @@ follows the critic by a soft update with `tau` after every gradient step.
 
 With `learner_precision: bf16` each gradient step (forward, losses, backward) runs under
 `torch.autocast(dtype=torch.bfloat16)`: matrix products in bfloat16, parameters, Adam's state and
-the loss terms in float32 (opt-in; the default `fp32` is plain float32).
+the loss terms in float32 (opt-in; the default `fp32` is plain float32). `learner_threads` sets
+torch's thread count for the update only (`algorithms.team.learner_threads`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.algorithms.team.learner_threads import resolve_learner_threads, torch_threads
 from rllib_abmapper.algorithms.team.minibatches import gathered_minibatches
 from rllib_abmapper.algorithms.team.per_agent_targets import (
     PA_ADVANTAGES,
@@ -145,6 +147,8 @@ class ABMapperTorchLearner(PPOTorchLearner):
         super().build()
         #: `learner_precision` (an attribute, so a benchmark can compare both in one process).
         self.precision: str = self.config.learner_precision
+        #: torch threads during `update` (`learner_threads`), an attribute for the same reason.
+        self.threads: int = resolve_learner_threads(self.config)
         self.imitation_coeff_schedulers_per_module = LambdaDefaultDict(
             lambda module_id: Scheduler(
                 fixed_value_or_schedule=self.config.get_config_for_module(
@@ -232,6 +236,13 @@ class ABMapperTorchLearner(PPOTorchLearner):
             window=1,
         )
         return total
+
+    @override(PPOTorchLearner)
+    def update(self, *args: Any, **kwargs: Any) -> Any:
+        # The whole update (learner connector with the per-agent targets, every gradient step)
+        # on `learner_threads` threads; sampling, in the same process, keeps its one.
+        with torch_threads(self.threads):
+            return super().update(*args, **kwargs)
 
     @override(PPOTorchLearner)
     def _create_iterator_if_necessary(self, **kwargs: Any) -> Any:
