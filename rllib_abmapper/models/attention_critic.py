@@ -6,6 +6,10 @@ encoding, keys/values from `e_i`, the query from `h(o_j)`, and
 `alpha = softmax(q k^T / sqrt(d_k))` per head (SPEC section 1, MAAC-style). It outputs Q for all of
 j's own actions in one pass. Agents outside the z nearest are never gathered, so they have exactly
 zero influence on `Q_j`.
+
+Who is among j's z nearest depends on the observation only (positions and who is alive), not on
+any weight: `neighbour_mask` computes it once for a batch, and `forward(..., allowed=...)` takes
+it, so the Learner's gradient steps over the same rows (4 epochs) need not redo the top-k.
 """
 
 from __future__ import annotations
@@ -38,6 +42,20 @@ def nearest_neighbours(
     dist = dist.masked_fill(blocked, math.inf)
     values, index = torch.topk(dist, k, dim=-1, largest=False)
     return index, torch.isfinite(values)
+
+
+def neighbour_mask(positions: torch.Tensor, alive: torch.Tensor, z: int) -> torch.Tensor:
+    """`(B, N, N)` bool: `[b, j, i]` is True where i is among j's z nearest live others.
+
+    Args:
+        positions: `(B, N, 2)` cells.
+        alive: `(B, N)` bool.
+        z: neighbours per agent.
+    """
+    index, valid = nearest_neighbours(positions, alive, z)  # (B, N, k)
+    b, n, _ = index.shape
+    allowed = torch.zeros(b, n, n, dtype=torch.bool, device=positions.device)
+    return allowed.scatter_(2, index, valid)
 
 
 class NearestAttentionCritic(nn.Module):
@@ -76,6 +94,7 @@ class NearestAttentionCritic(nn.Module):
         positions: torch.Tensor,
         alive: torch.Tensor,
         need_weights: bool = False,
+        allowed: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Q-values `(B, N, A)` and, if `need_weights`, the attention weights `(B, N, heads, k)`.
 
@@ -85,9 +104,12 @@ class NearestAttentionCritic(nn.Module):
             positions: `(B, N, 2)` cells, for the nearest-neighbour choice.
             alive: `(B, N)` bool; finished agents are nobody's neighbours.
             need_weights: also return the weights over each agent's k neighbours (diagnostics).
+            allowed: `(B, N, N)` bool, `neighbour_mask(positions, alive, z)` computed before
+                (the same values; None computes it here).
         """
         b, n, _ = features.shape
-        index, valid = nearest_neighbours(positions, alive, self.z)  # (B, N, k)
+        if allowed is None:
+            allowed = neighbour_mask(positions, alive, self.z)
         onehot = F.one_hot(actions.long(), self.num_actions).to(features.dtype)
         e = self.state_action(torch.cat([features, onehot], dim=-1))  # (B, N, D)
         d = e.shape[-1]
@@ -100,15 +122,14 @@ class NearestAttentionCritic(nn.Module):
         # zero gradient); an agent with no live neighbour gets a zero context. Dense masked
         # attention in one fused kernel is several times faster on CPU than gathering the
         # (B, N, z, D) neighbour tensors.
-        allowed = torch.zeros(b, n, n, dtype=torch.bool, device=features.device)
-        allowed.scatter_(2, index, valid)
         context = F.scaled_dot_product_attention(q, keys, vals, attn_mask=allowed.unsqueeze(1))
         context = context.transpose(1, 2).reshape(b, n, d)  # (B, N, D)
         # Some SDPA backends return NaN rather than 0 for a row with nothing to attend to.
-        context = torch.where(valid.any(-1, keepdim=True), context, 0.0)
+        context = torch.where(allowed.any(-1, keepdim=True), context, 0.0)
         q_values = self.q_head(torch.cat([features, context], dim=-1))
         if not need_weights:
             return q_values, None
+        index, valid = nearest_neighbours(positions, alive, self.z)  # (B, N, k)
         scores = (q.transpose(1, 2).unsqueeze(2) * _gather_rows(keys.transpose(1, 2), index)).sum(
             -1
         ) / math.sqrt(self.head_dim)  # (B, N, k, heads)
@@ -140,7 +161,8 @@ class IndependentCritic(nn.Module):
         positions: torch.Tensor,
         alive: torch.Tensor,
         need_weights: bool = False,
+        allowed: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, None]:
         """Q-values `(B, N, A)` (the other arguments are unused)."""
-        del actions, positions, alive, need_weights
+        del actions, positions, alive, need_weights, allowed
         return self.q_head(features), None

@@ -39,6 +39,7 @@ from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
 from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+from rllib_abmapper.algorithms.abmapper.neighbour_masks import PA_NEIGHBOURS, NeighbourMasks
 from rllib_abmapper.algorithms.team.learner_threads import resolve_learner_threads, torch_threads
 from rllib_abmapper.algorithms.team.minibatches import gathered_minibatches
 from rllib_abmapper.algorithms.team.per_agent_targets import (
@@ -173,6 +174,8 @@ class ABMapperTorchLearner(PPOTorchLearner):
                     imitation=self.config.imitation_coeff != 0.0,
                 )
             )
+            # The critic's nearest-z masks, once per row for all epochs (`neighbour_masks`).
+            self._learner_connector.append(NeighbourMasks())
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
@@ -205,7 +208,9 @@ class ABMapperTorchLearner(PPOTorchLearner):
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a).float()
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
-        q = module.q_values(batch[Columns.OBS], actions).float()
+        q = module.q_values(
+            batch[Columns.OBS], actions, neighbours=batch.get(PA_NEIGHBOURS)
+        ).float()
         mask = acting_mask(batch)
         terms = abmapper_losses(
             logits,

@@ -32,7 +32,11 @@ from rllib_abmapper.algorithms.team.team_categorical import (
     team_categorical,
 )
 from rllib_abmapper.env.config import ConfigError
-from rllib_abmapper.models.attention_critic import IndependentCritic, NearestAttentionCritic
+from rllib_abmapper.models.attention_critic import (
+    IndependentCritic,
+    NearestAttentionCritic,
+    neighbour_mask,
+)
 from rllib_abmapper.models.bicnet import BicNet
 from rllib_abmapper.models.encoders import ObservationEncoder
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
@@ -182,15 +186,33 @@ class ABMapperTorchRLModule(
 
     @override(TeamQCriticAPI)
     def q_values(
-        self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
+        self,
+        obs: dict[str, torch.Tensor],
+        actions: torch.Tensor,
+        target: bool = False,
+        neighbours: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """`(B, N, A)` Q-values of each agent's actions given the others' taken `actions`."""
+        """`(B, N, A)` Q-values of each agent's actions given the others' taken `actions`.
+
+        `neighbours`: `(B, N, N)` bool, `neighbour_masks(obs)` of the same rows computed before
+        (the Learner's batch column `pa_neighbours`); None computes them here.
+        """
         grid, vector, positions, alive = self.unpack(obs)
         encoder = self._target_critic_encoder if target else self.critic_encoder
         critic = self._target_critic if target else self.critic
         features = encoder.encode_agents(grid, vector)
-        q, _ = critic(features, actions, positions, alive)
+        q, _ = critic(features, actions, positions, alive, allowed=neighbours)
         return q
+
+    def neighbour_masks(self, obs: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        """`(B, N, N)` bool, whom each agent's critic attends to (None: a critic without).
+
+        A function of the observation only, so one call serves every epoch over the same rows.
+        """
+        if not isinstance(self.critic, NearestAttentionCritic):
+            return None
+        _, _, positions, alive = self.unpack(obs)
+        return neighbour_mask(positions, alive, self.critic.z)
 
     @override(ValueFunctionAPI)
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:

@@ -1,0 +1,254 @@
+"""The floor of the Learner: FLOPs of one gradient step per robot-step, and what this CPU does.
+
+    python benchmarks/learner_floor.py [--yamls crowded_1_yield crowded_3] [--repeats 5]
+        [--rows 1060]
+
+For each tuned YAML it builds the real module (`ABMapperTorchRLModule` with the YAML's
+`model_config`, the env's spaces) and a synthetic minibatch of the YAML's `minibatch_size` rows
+of the scenario's team (every robot alive: the most work a row can hold), then:
+
+* counts the FLOPs of one gradient step (actor forward, critic Q-values, `abmapper_losses`,
+  backward) with `torch.utils.flop_counter.FlopCounterMode`, per part of the module, and of the
+  per-agent targets' forward pass (`compute_values`, once per row and iteration);
+* times that step and the targets pass with 1 and 2 torch threads, alternating, medians
+  (the Adam steps and the soft target update of the Learner included);
+* times a large float32 matrix product (2048^3) for the CPU's reachable peak;
+* prints the robot-steps/s the gradient steps alone allow: `1024 env steps x N robots` over
+  `ceil(num_epochs x rows / minibatch_size)` steps plus one targets pass over `rows` rows
+  (`--rows`: the Learner's batch, 1024 env steps plus RLlib's one artificial row per episode
+  chunk, 1060 in the measured crowded-I batches).
+
+Nothing of RLlib runs (no connectors, no minibatch copies, no sampling): the figure is an upper
+bound on what the tuned settings can train at on this machine. The load average is printed
+before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from tuned_throughput import yaml_path
+
+ENV_STEPS = 1024
+
+
+def settings(name: str) -> dict:
+    """The YAML's env config, model config and Learner settings."""
+    from rllib_abmapper import tuned_yaml
+
+    exp = tuned_yaml.load_experiments(str(yaml_path(name)))[0]
+    space = tuned_yaml.build_param_space(exp)
+    return {
+        "env_config": space["env_config"],
+        "model_config": space.get("model_config", {}),
+        "minibatch_size": space.get("minibatch_size", 256),
+        "num_epochs": space.get("num_epochs", 4),
+        "actor_lr": space.get("actor_lr", 3e-4),
+        "critic_lr": space.get("critic_lr", 1e-3),
+        "tau": space.get("tau", 0.001),
+    }
+
+
+def build(cfg: dict):
+    """The module of the YAML, its target critic and two Adam optimizers."""
+    from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
+    from rllib_abmapper.env.config import make_env_config
+    from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
+
+    env = TeamMAPFEnv(cfg["env_config"])
+    model = dict(cfg["model_config"])
+    model.setdefault("z_neighbours", make_env_config(cfg["env_config"]).z_neighbours)
+    torch.manual_seed(0)
+    module = ABMapperTorchRLModule(
+        observation_space=env.observation_spaces["team"],
+        action_space=env.action_spaces["team"],
+        model_config=model,
+    )
+    module.make_target_networks()
+    optimizers = [
+        torch.optim.Adam(module.actor_parameters(), lr=cfg["actor_lr"]),
+        torch.optim.Adam(module.critic_parameters(), lr=cfg["critic_lr"]),
+    ]
+    return module, optimizers, env.observation_spaces["team"]
+
+
+def minibatch(space, rows: int, num_actions: int, seed: int = 0) -> dict:
+    """`rows` team rows: a 0/1 grid, every robot alive, random cells, actions and targets."""
+    g = torch.Generator().manual_seed(seed)
+    n, c, v, _ = space["grid"].shape
+    d = space["vector"].shape[-1]
+    obs = {
+        "grid": (torch.rand(rows, n, c, v, v, generator=g) > 0.8).float(),
+        "vector": torch.rand(rows, n, d, generator=g) * 2 - 1,
+        "positions": torch.randint(0, 64, (rows, n, 2), generator=g).float(),
+        "alive": torch.ones(rows, n),
+    }
+    return {
+        "obs": obs,
+        "actions": torch.randint(0, num_actions, (rows, n), generator=g),
+        "old_logits": torch.randn(rows, n, num_actions, generator=g),
+        "pa_advantages": torch.randn(rows, n, generator=g),
+        "pa_value_targets": torch.randn(rows, n, generator=g),
+        "mask": torch.ones(rows, n, dtype=torch.bool),
+    }
+
+
+def gradient_step(module, optimizers, batch: dict, tau: float, backward_only: bool = False):
+    """One step of `ABMapperTorchLearner` on `batch`: losses, backward, Adam, soft update."""
+    from rllib_abmapper.algorithms.abmapper.abmapper_learner import abmapper_losses, soft_update
+
+    obs, actions = batch["obs"], batch["actions"]
+    logits = module.actor_logits(obs)
+    q = module.q_values(obs, actions)
+    terms = abmapper_losses(
+        logits,
+        batch["old_logits"],
+        q,
+        actions,
+        batch,
+        batch["mask"],
+        loss="ppo",
+        actor_weight="advantage",
+        clip_param=0.3,
+    )
+    total = terms["policy_loss"] + 0.5 * terms["critic_loss"] - 0.01 * terms["entropy"]
+    for opt in optimizers:
+        opt.zero_grad(set_to_none=True)
+    total.backward()
+    if backward_only:
+        return
+    for opt in optimizers:
+        opt.step()
+    soft_update(module.get_target_network_pairs(), tau)
+
+
+def targets_pass(module, batch: dict) -> None:
+    """The per-agent targets' critic and actor pass over a batch (`compute_values`)."""
+    with torch.no_grad():
+        module.compute_values({"obs": batch["obs"], "actions": batch["actions"]})
+
+
+def count_flops(fn, depth: int = 1) -> tuple[int, dict[str, int]]:
+    """Total FLOPs of `fn()` and FLOPs per submodule of the RL module (`depth` 1 names)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False, depth=depth)
+    with counter:
+        fn()
+    per_module = {
+        name: sum(ops.values())
+        for name, ops in counter.get_flop_counts().items()
+        if name != "Global" and name.count(".") == depth
+    }
+    return counter.get_total_flops(), per_module
+
+
+def timed(fn, threads: int) -> float:
+    """Seconds of one call of `fn` with `threads` torch threads."""
+    torch.set_num_threads(threads)
+    start = time.perf_counter()
+    fn()
+    seconds = time.perf_counter() - start
+    torch.set_num_threads(1)
+    return seconds
+
+
+def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> float:
+    """GFLOP/s of a `size`^3 float32 matrix product (median of `repeats`)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    torch.set_num_threads(threads)
+    a @ b  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    torch.set_num_threads(1)
+    return 2 * size**3 / statistics.median(times) / 1e9
+
+
+def report(name: str, repeats: int, rows: int) -> None:
+    """Counts, times and prints the floor of one YAML (module docstring)."""
+    cfg = settings(name)
+    module, optimizers, space = build(cfg)
+    n = space["grid"].shape[0]
+    mb = cfg["minibatch_size"]
+    steps = math.ceil(cfg["num_epochs"] * rows / mb)
+    batch = minibatch(space, mb, module.num_actions)
+    full = minibatch(space, rows, module.num_actions, seed=1)
+    step_flops, parts = count_flops(
+        lambda: gradient_step(module, optimizers, batch, cfg["tau"], backward_only=True)
+    )
+    target_flops, _ = count_flops(lambda: targets_pass(module, full))
+    per_robot_step = (steps * step_flops + target_flops) / (ENV_STEPS * n)
+    print(
+        f"== {name}: {n} robots, minibatch {mb}, {steps} gradient steps + 1 targets pass over "
+        f"{rows} rows per {ENV_STEPS} env steps; load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
+    print(
+        f"  FLOPs per robot-row: gradient step {step_flops / (mb * n) / 1e6:.3f} M (forward + "
+        f"backward), targets pass {target_flops / (rows * n) / 1e6:.3f} M; per robot-step of "
+        f"an iteration {per_robot_step / 1e6:.2f} MFLOP"
+    )
+    for part, flops in sorted(parts.items(), key=lambda kv: -kv[1]):
+        print(f"    {part:<40}{flops / (mb * n) / 1e6:>8.3f} M/row ({flops / step_flops:.0%})")
+    step = lambda: gradient_step(module, optimizers, batch, cfg["tau"])
+    target = lambda: targets_pass(module, full)
+    for threads in (1, 2):  # warm-up
+        timed(step, threads)
+        timed(target, threads)
+    secs: dict[int, dict[str, list[float]]] = {1: {"step": [], "targets": []}}
+    secs[2] = {"step": [], "targets": []}
+    for r in range(repeats):
+        for threads in (1, 2) if r % 2 == 0 else (2, 1):
+            secs[threads]["step"].append(timed(step, threads))
+            secs[threads]["targets"].append(timed(target, threads))
+    rate = {}
+    for threads in (1, 2):
+        t_step = statistics.median(secs[threads]["step"])
+        t_target = statistics.median(secs[threads]["targets"])
+        learner_s = steps * t_step + t_target
+        rate[threads] = ENV_STEPS * n / learner_s
+        print(
+            f"  {threads} thread(s): gradient step {t_step * 1e3:,.0f} ms "
+            f"({step_flops / t_step / 1e9:.1f} GFLOP/s), targets pass {t_target * 1e3:,.0f} ms "
+            f"({target_flops / t_target / 1e9:.1f} GFLOP/s); the Learner's compute "
+            f"{learner_s:.2f} s per iteration -> at most {rate[threads]:,.0f} robot-steps/s "
+            f"(steps per round: {[round(s * 1e3) for s in secs[threads]['step']]} ms)",
+            flush=True,
+        )
+    print(f"  2 threads / 1 thread: {rate[2] / rate[1]:.2f}x; load {os.getloadavg()[0]:.2f}")
+
+
+def main() -> int:
+    """Prints the CPU's peak and the floor of each YAML."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--yamls", nargs="+", default=["crowded_1_yield", "crowded_3"])
+    parser.add_argument("--repeats", type=int, default=5, help="timed steps per thread count")
+    parser.add_argument("--rows", type=int, default=1060, help="rows of the Learner's batch")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}", flush=True)
+    print(
+        f"float32 2048^3 product: {gemm_peak(1):.1f} GFLOP/s on 1 thread, {gemm_peak(2):.1f} on 2",
+        flush=True,
+    )
+    for name in args.yamls:
+        report(name, args.repeats, args.rows)
+    print(f"load after: {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
