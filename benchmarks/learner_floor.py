@@ -133,24 +133,38 @@ def gradient_step(module, optimizers, batch: dict, tau: float, backward_only: bo
 
 
 def targets_pass(module, batch: dict) -> None:
-    """The per-agent targets' critic and actor pass over a batch (`compute_values`)."""
+    """The per-agent targets' critic pass over a batch (the behaviour logits come with it)."""
     with torch.no_grad():
-        module.compute_values({"obs": batch["obs"], "actions": batch["actions"]})
+        module.q_values(batch["obs"], batch["actions"])
 
 
-def count_flops(fn, depth: int = 1) -> tuple[int, dict[str, int]]:
-    """Total FLOPs of `fn()` and FLOPs per submodule of the RL module (`depth` 1 names)."""
+def count_flops(fn) -> tuple[int, dict[str, int]]:
+    """Total FLOPs of `fn()` and per part of the module (`Class.attribute` names).
+
+    The per-part figures are only right for forward passes: torch attributes backward ops to
+    modules by hooks, which misplaces the gradients of parallel branches.
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
-    counter = FlopCounterMode(display=False, depth=depth)
+    counter = FlopCounterMode(display=False, depth=2)
     with counter:
         fn()
     per_module = {
         name: sum(ops.values())
         for name, ops in counter.get_flop_counts().items()
-        if name != "Global" and name.count(".") == depth
+        if name.count(".") == 1
     }
     return counter.get_total_flops(), per_module
+
+
+def attention_flops(rows: int, n: int, dim: int, backward: bool) -> int:
+    """FLOPs of the critic's dense masked attention, which FlopCounterMode misses on CPU.
+
+    Scores `q k^T` and the weighted sum each take `2 N^2 d` per team row (`d` over all heads);
+    the backward pass twice that.
+    """
+    forward = rows * 4 * n * n * dim
+    return forward * (3 if backward else 1)
 
 
 def timed(fn, threads: int) -> float:
@@ -177,6 +191,35 @@ def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> float:
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
+def first_layer_ab(rows: int, inputs: int, outputs: int, repeats: int) -> dict[str, float]:
+    """Seconds of the encoders' first layers, forward and weight gradient: two or one fused.
+
+    Actor and critic encoders each map the same `(rows, inputs)` window to `outputs`; fused is
+    one product with both weights stacked (`2 * outputs` wide), the same dot products.
+    """
+    x = torch.rand(rows, inputs).round()
+    w = [torch.randn(outputs, inputs, requires_grad=True) for _ in range(2)]
+    b = [torch.zeros(outputs, requires_grad=True) for _ in range(2)]
+    g = torch.randn(rows, 2 * outputs)
+
+    def separate():
+        for k in range(2):
+            y = torch.nn.functional.linear(x, w[k], b[k])
+            y.backward(g[:, k * outputs : (k + 1) * outputs])
+
+    def fused():
+        y = torch.nn.functional.linear(x, torch.cat(w), torch.cat(b))
+        y.backward(g)
+
+    out: dict[str, list[float]] = {"separate": [], "fused": []}
+    for r in range(repeats + 1):
+        for label, fn in (("separate", separate), ("fused", fused))[:: 1 if r % 2 else -1]:
+            seconds = timed(fn, 1)
+            if r:  # the first is a warm-up
+                out[label].append(seconds)
+    return {label: statistics.median(v) for label, v in out.items()}
+
+
 def report(name: str, repeats: int, rows: int) -> None:
     """Counts, times and prints the floor of one YAML (module docstring)."""
     cfg = settings(name)
@@ -186,10 +229,18 @@ def report(name: str, repeats: int, rows: int) -> None:
     steps = math.ceil(cfg["num_epochs"] * rows / mb)
     batch = minibatch(space, mb, module.num_actions)
     full = minibatch(space, rows, module.num_actions, seed=1)
-    step_flops, parts = count_flops(
+    dim = getattr(module.critic, "heads", 0) and module.critic.heads * module.critic.head_dim
+    step_flops, _ = count_flops(
         lambda: gradient_step(module, optimizers, batch, cfg["tau"], backward_only=True)
     )
+    step_flops += attention_flops(mb, n, dim, backward=True)
+    forward_flops, parts = count_flops(
+        lambda: targets_pass(module, batch) or module.actor_logits(batch["obs"])
+    )
+    parts["NearestAttentionCritic.attention (SDPA)"] = attention_flops(mb, n, dim, False)
+    forward_flops += parts["NearestAttentionCritic.attention (SDPA)"]
     target_flops, _ = count_flops(lambda: targets_pass(module, full))
+    target_flops += attention_flops(rows, n, dim, backward=False)
     per_robot_step = (steps * step_flops + target_flops) / (ENV_STEPS * n)
     print(
         f"== {name}: {n} robots, minibatch {mb}, {steps} gradient steps + 1 targets pass over "
@@ -198,11 +249,12 @@ def report(name: str, repeats: int, rows: int) -> None:
     )
     print(
         f"  FLOPs per robot-row: gradient step {step_flops / (mb * n) / 1e6:.3f} M (forward + "
-        f"backward), targets pass {target_flops / (rows * n) / 1e6:.3f} M; per robot-step of "
-        f"an iteration {per_robot_step / 1e6:.2f} MFLOP"
+        f"backward), targets pass (critic forward) {target_flops / (rows * n) / 1e6:.3f} M; per "
+        f"robot-step of an iteration {per_robot_step / 1e6:.2f} MFLOP; forward per robot-row "
+        f"{forward_flops / (mb * n) / 1e6:.3f} M, of which (actor and critic encoders summed):"
     )
     for part, flops in sorted(parts.items(), key=lambda kv: -kv[1]):
-        print(f"    {part:<40}{flops / (mb * n) / 1e6:>8.3f} M/row ({flops / step_flops:.0%})")
+        print(f"    {part:<45}{flops / (mb * n) / 1e6:>8.4f} M/row ({flops / forward_flops:.1%})")
     step = lambda: gradient_step(module, optimizers, batch, cfg["tau"])
     target = lambda: targets_pass(module, full)
     for threads in (1, 2):  # warm-up
@@ -229,6 +281,14 @@ def report(name: str, repeats: int, rows: int) -> None:
             flush=True,
         )
     print(f"  2 threads / 1 thread: {rate[2] / rate[1]:.2f}x; load {os.getloadavg()[0]:.2f}")
+    first = module.actor_encoder.trunk[1]
+    ab = first_layer_ab(mb * n, first.in_features, first.out_features, repeats)
+    print(
+        f"  encoders' first layers ({mb * n} x {first.in_features} -> 2 x {first.out_features}, "
+        f"forward + weight gradient, 1 thread): separate {ab['separate'] * 1e3:.1f} ms, fused "
+        f"{ab['fused'] * 1e3:.1f} ms ({ab['separate'] / ab['fused']:.2f}x)",
+        flush=True,
+    )
 
 
 def main() -> int:

@@ -25,6 +25,9 @@ same sampled episodes (copied each time) through `learner_group.update` under ea
 turn, `--rounds` times: `rllib-fp32` (RLlib's minibatch iterator, fp32: the Learner before these
 changes), `gathered-fp32` (`GatheredMinibatches`) and `gathered-bf16` (`learner_precision:
 bf16`). Same process, same batch, interleaved: the per-fix figures with the least noise.
+`--ab threads` compares `learner_threads` 1 and 2; `--ab savings` the Learner `before` the
+critic's nearest-z masks were computed once per batch (`NeighbourMasks`) and the two encoders'
+first layers fused (`encode_agents_pair`), with each (`masks`, `fused`) and with `both`.
 
 `--profile DIR` instead runs one warm-up and one iteration under cProfile per YAML and writes
 `DIR/<name>.prof` plus the top functions by cumulative time.
@@ -177,7 +180,37 @@ def learner_variants(learner, ab: str) -> dict:
         }
     if ab == "threads":
         return {"threads-1": setter(threads=1), "threads-2": setter(threads=2)}
-    raise SystemExit(f"tuned_throughput: --ab must be precision or threads, got {ab!r}")
+    if ab == "savings":
+        return {
+            name: saving(learner, masks=masks, fused=fused)
+            for name, masks, fused in (
+                ("before", False, False),
+                ("masks", True, False),
+                ("fused", False, True),
+                ("both", True, True),
+            )
+        }
+    raise SystemExit(f"tuned_throughput: --ab must be precision, threads or savings, got {ab!r}")
+
+
+def saving(learner, *, masks: bool, fused: bool):
+    """A setter for the Learner with or without `NeighbourMasks` and the fused encoders."""
+    from rllib_abmapper.algorithms.abmapper.neighbour_masks import NeighbourMasks
+    from rllib_abmapper.algorithms.team.team_config import TEAM_POLICY
+
+    module = learner.module[TEAM_POLICY].unwrapped()
+
+    def apply():
+        pipeline = learner._learner_connector
+        pipeline.remove("NeighbourMasks")
+        if masks:
+            pipeline.append(NeighbourMasks())
+        # Without fusion forward_train is the actor's forward: the loss encodes for the critic.
+        module.__dict__.pop("_forward_train", None)
+        if not fused:
+            module._forward_train = module._forward
+
+    return apply
 
 
 def learner_ab(path: Path, rounds: int, overrides: dict, ab: str = "precision") -> None:
@@ -267,7 +300,7 @@ def main() -> int:
     parser.add_argument("--profile", metavar="DIR", help="cProfile one iteration per YAML")
     parser.add_argument("--learner-ab", action="store_true", help="Learner variants, in-process")
     parser.add_argument(
-        "--ab", default="precision", help="--learner-ab variants: precision or threads"
+        "--ab", default="precision", help="--learner-ab variants: precision, threads or savings"
     )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
