@@ -24,7 +24,9 @@ The load average is printed before and after every measurement.
 same sampled episodes (copied each time) through `learner_group.update` under each variant in
 turn, `--rounds` times: `rllib-fp32` (RLlib's minibatch iterator, fp32: the Learner before these
 changes), `gathered-fp32` (`GatheredMinibatches`) and `gathered-bf16` (`learner_precision:
-bf16`). Same process, same batch, interleaved: the per-fix figures with the least noise.
+bf16`). Same process, same batch, interleaved: the per-fix figures with the least noise. Each
+is reported per wall second and per CPU second of the process (`time.process_time`: on a shared
+machine the latter moves less with the load; for one thread it is the work done).
 `--ab threads` compares `learner_threads` 1 and 2; `--ab savings` the Learner `before` the
 critic's nearest-z masks were computed once per batch (`NeighbourMasks`) and the two encoders'
 first layers fused (`encode_agents_pair`), with each (`masks`, `fused`) and with `both`.
@@ -242,28 +244,33 @@ def learner_ab(path: Path, rounds: int, overrides: dict, ab: str = "precision") 
     steps = sum(e.env_steps() for e in captured["episodes"])
     variants = learner_variants(learner, ab)
     rates: dict[str, list[float]] = {name: [] for name in variants}
+    cpu_rates: dict[str, list[float]] = {name: [] for name in variants}
     try:
         for r in range(rounds):
             for name in variants if r % 2 == 0 else reversed(variants):
                 variants[name]()
                 kwargs = copy.deepcopy(captured)
-                start = time.perf_counter()
+                start, cpu_start = time.perf_counter(), time.process_time()
                 update(**kwargs)
                 rates[name].append(steps * robots / (time.perf_counter() - start))
+                cpu_rates[name].append(steps * robots / (time.process_time() - cpu_start))
                 print(
-                    f"  {name}: {rates[name][-1]:,.0f}, load {os.getloadavg()[0]:.2f}", flush=True
+                    f"  {name}: {rates[name][-1]:,.0f} wall, {cpu_rates[name][-1]:,.0f} per CPU "
+                    f"second, load {os.getloadavg()[0]:.2f}",
+                    flush=True,
                 )
     finally:
         algo.stop()
         ray.shutdown()
     base = statistics.median(next(iter(rates.values())))
+    cpu_base = statistics.median(next(iter(cpu_rates.values())))
     print(
         f"{path.stem} ({robots} robots, {steps} env steps): Learner robot-steps/s, "
-        f"median of {rounds}"
+        f"median of {rounds}: wall, and per CPU second of this process (all its threads)"
     )
     for name, values in rates.items():
-        med = statistics.median(values)
-        print(f"  {name:<15}{med:>10,.0f}{med / base:>8.2f}x")
+        med, cpu = statistics.median(values), statistics.median(cpu_rates[name])
+        print(f"  {name:<15}{med:>10,.0f}{med / base:>8.2f}x{cpu:>10,.0f}{cpu / cpu_base:>8.2f}x")
 
 
 def _spawn(checkout: Path | None, sets: list[str], args: argparse.Namespace, name: str) -> dict:

@@ -69,7 +69,7 @@ class ABMapperConfig(PPOConfig):
         self.actor_weight = "advantage"
         self.imitation_coeff = 0.0
         self.learner_precision = "fp32"
-        self.learner_threads = "auto"
+        self.learner_threads = 1
         self.entropy_coeff = 0.01
         self.use_kl_loss = False
         self.vf_loss_coeff = 0.5
@@ -101,9 +101,9 @@ class ABMapperConfig(PPOConfig):
         `learner_precision` (`LEARNER_PRECISIONS`, default `fp32`): `bf16` runs the Learner's
         gradient steps under bfloat16 autocast (opt-in: faster where the CPU or GPU has bf16
         matrix units, the losses differ by rounding).
-        `learner_threads` (`auto` or an int >= 1): torch threads during the Learner's update only
-        (`algorithms.team.learner_threads`); `auto` is the CPUs Ray reserved for the Learner's
-        process (1 with the defaults).
+        `learner_threads` (an int >= 1, default 1, or `auto`): torch threads during the Learner's
+        update only (`algorithms.team.learner_threads`); `auto` is the CPUs Ray reserved for the
+        Learner's process (1 with RLlib's defaults).
         """
         super().training(**kwargs)
         for name, value in (

@@ -7,11 +7,15 @@ threads on two shared cores made a small CNN about 70x slower when other process
 that stays the rule outside the update; during `Learner.update` the thread count is
 `learner_threads`:
 
-* `auto` (default): the CPUs Ray reserved for the process that runs the update (with a local
-  Learner, `max(num_cpus_for_main_process, num_cpus_per_learner)`; with remote Learners,
+* an int >= 1 (default 1): that many threads, whatever was reserved.
+* `auto`: the CPUs Ray reserved for the process that runs the update (with a local Learner,
+  `max(num_cpus_for_main_process, num_cpus_per_learner)`; with remote Learners,
   `num_cpus_per_learner`), so a trial uses no more cores than it reserved and two trials on a
-  shared machine do not oversubscribe it. With the defaults that is 1: no change.
-* an int >= 1: that many threads, whatever was reserved.
+  shared machine do not oversubscribe it. With RLlib's defaults that is 1.
+
+The default is 1 because 2 threads did not pay where it was measured: on the project's 2-core
+machine at load 8-12 (other processes running), the Learner's update of crowded I ran 0.25x as
+fast with 2 threads as with 1 (docs/results.md). It is for a machine whose cores are the trial's.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`learner_threads`: torch threads during the Learner's update only, by default what Ray reserved."""
+"""`learner_threads`: torch threads during the Learner's update only (1, N, or what Ray reserved)."""
 
 import pytest
 import torch
@@ -19,16 +19,23 @@ def test_a_bad_thread_count_names_the_key(bad):
 @pytest.mark.parametrize(
     ("settings", "threads"),
     [
-        ({}, 1),  # the defaults reserve one CPU for the trial's process
+        ({}, 1),  # RLlib's defaults reserve one CPU for the trial's process
         ({"num_cpus_for_main_process": 2}, 2),
         ({"num_cpus_per_learner": 2}, 2),  # a local Learner: the larger of the two
         ({"num_learners": 1, "num_cpus_per_learner": 3, "num_cpus_for_main_process": 2}, 3),
         ({"num_learners": 2}, 1),  # remote Learners: RLlib's "auto", one CPU each
-        ({"num_cpus_for_main_process": 2, "learner_threads": 1}, 1),
-        ({"learner_threads": 4}, 4),
     ],
 )
 def test_auto_is_the_cpus_ray_reserves_for_the_learners_process(settings, threads):
+    config = ABMapperConfig().update_from_dict({**settings, "learner_threads": "auto"})
+    assert resolve_learner_threads(config) == threads
+
+
+@pytest.mark.parametrize(
+    ("settings", "threads"),
+    [({}, 1), ({"num_cpus_for_main_process": 2}, 1), ({"learner_threads": 4}, 4)],
+)
+def test_the_default_is_one_thread_and_a_number_is_taken_as_it_is(settings, threads):
     config = ABMapperConfig().update_from_dict(settings)
     assert resolve_learner_threads(config) == threads
 
