@@ -82,8 +82,10 @@ def build(cfg: dict):
     return module, optimizers, env.observation_spaces["team"]
 
 
-def minibatch(space, rows: int, num_actions: int, seed: int = 0) -> dict:
-    """`rows` team rows: a 0/1 grid, every robot alive, random cells, actions and targets."""
+def minibatch(module, space, rows: int, seed: int = 0) -> dict:
+    """`rows` team rows: a 0/1 grid, every robot alive, random cells, actions and targets, and
+    the critic's nearest-z masks (as `NeighbourMasks` puts them into the Learner's batch)."""
+    num_actions = module.num_actions
     g = torch.Generator().manual_seed(seed)
     n, c, v, _ = space["grid"].shape
     d = space["vector"].shape[-1]
@@ -95,6 +97,7 @@ def minibatch(space, rows: int, num_actions: int, seed: int = 0) -> dict:
     }
     return {
         "obs": obs,
+        "neighbours": module.neighbour_masks(obs),
         "actions": torch.randint(0, num_actions, (rows, n), generator=g),
         "old_logits": torch.randn(rows, n, num_actions, generator=g),
         "pa_advantages": torch.randn(rows, n, generator=g),
@@ -103,13 +106,26 @@ def minibatch(space, rows: int, num_actions: int, seed: int = 0) -> dict:
     }
 
 
-def gradient_step(module, optimizers, batch: dict, tau: float, backward_only: bool = False):
-    """One step of `ABMapperTorchLearner` on `batch`: losses, backward, Adam, soft update."""
+def gradient_step(
+    module, optimizers, batch: dict, tau: float, backward_only: bool = False, before: bool = False
+):
+    """One step of `ABMapperTorchLearner` on `batch`: losses, backward, Adam, soft update.
+
+    As the Learner runs it: both encoders at once, the critic's masks from the batch; with
+    `before`, as it ran before those two savings (each encoder on its own, masks per step).
+    """
     from rllib_abmapper.algorithms.abmapper.abmapper_learner import abmapper_losses, soft_update
 
     obs, actions = batch["obs"], batch["actions"]
-    logits = module.actor_logits(obs)
-    q = module.q_values(obs, actions)
+    if before:
+        logits = module.actor_logits(obs)
+        q = module.q_values(obs, actions)
+    else:
+        out = module.forward_train({"obs": obs})
+        logits = out["action_dist_inputs"].reshape(*actions.shape, -1)
+        q = module.q_values(
+            obs, actions, neighbours=batch["neighbours"], features=out["critic_features"]
+        )
     terms = abmapper_losses(
         logits,
         batch["old_logits"],
@@ -133,9 +149,11 @@ def gradient_step(module, optimizers, batch: dict, tau: float, backward_only: bo
 
 
 def targets_pass(module, batch: dict) -> None:
-    """The per-agent targets' critic pass over a batch (the behaviour logits come with it)."""
+    """The per-agent targets' critic pass over a batch (the behaviour logits come with it) and
+    the critic's nearest-z masks (`NeighbourMasks`)."""
     with torch.no_grad():
         module.q_values(batch["obs"], batch["actions"])
+        module.neighbour_masks(batch["obs"])
 
 
 def count_flops(fn) -> tuple[int, dict[str, int]]:
@@ -167,14 +185,30 @@ def attention_flops(rows: int, n: int, dim: int, backward: bool) -> int:
     return forward * (3 if backward else 1)
 
 
-def timed(fn, threads: int) -> float:
-    """Seconds of one call of `fn` with `threads` torch threads."""
+def timed(fn, threads: int, cpu: bool = False) -> float:
+    """Seconds of one call of `fn` with `threads` torch threads (`cpu`: CPU seconds instead)."""
+    clock = time.process_time if cpu else time.perf_counter
     torch.set_num_threads(threads)
-    start = time.perf_counter()
+    start = clock()
     fn()
-    seconds = time.perf_counter() - start
+    seconds = clock() - start
     torch.set_num_threads(1)
     return seconds
+
+
+def savings_ab(module, optimizers, batch: dict, tau: float, repeats: int) -> dict:
+    """Median wall and CPU seconds of a gradient step before and after the two savings."""
+    out: dict[str, list[tuple[float, float]]] = {"before": [], "after": []}
+    for r in range(repeats + 1):
+        for label in ("before", "after") if r % 2 else ("after", "before"):
+            start, cpu = time.perf_counter(), time.process_time()
+            gradient_step(module, optimizers, batch, tau, before=label == "before")
+            if r:  # the first is a warm-up
+                out[label].append((time.perf_counter() - start, time.process_time() - cpu))
+    return {
+        label: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v))
+        for label, v in out.items()
+    }
 
 
 def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> float:
@@ -227,8 +261,8 @@ def report(name: str, repeats: int, rows: int) -> None:
     n = space["grid"].shape[0]
     mb = cfg["minibatch_size"]
     steps = math.ceil(cfg["num_epochs"] * rows / mb)
-    batch = minibatch(space, mb, module.num_actions)
-    full = minibatch(space, rows, module.num_actions, seed=1)
+    batch = minibatch(module, space, mb)
+    full = minibatch(module, space, rows, seed=1)
     dim = getattr(module.critic, "heads", 0) and module.critic.heads * module.critic.head_dim
     step_flops, _ = count_flops(
         lambda: gradient_step(module, optimizers, batch, cfg["tau"], backward_only=True)
@@ -281,6 +315,15 @@ def report(name: str, repeats: int, rows: int) -> None:
             flush=True,
         )
     print(f"  2 threads / 1 thread: {rate[2] / rate[1]:.2f}x; load {os.getloadavg()[0]:.2f}")
+    ab = savings_ab(module, optimizers, batch, cfg["tau"], 2 * repeats)
+    (wall_b, cpu_b), (wall_a, cpu_a) = ab["before"], ab["after"]
+    print(
+        f"  gradient step before / after the savings (fused first layers, masks once per batch; "
+        f"medians of {2 * repeats}, 1 thread): wall {wall_b * 1e3:,.0f} / {wall_a * 1e3:,.0f} ms "
+        f"({wall_b / wall_a:.2f}x), CPU {cpu_b * 1e3:,.0f} / {cpu_a * 1e3:,.0f} ms "
+        f"({cpu_b / cpu_a:.2f}x); load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
     first = module.actor_encoder.trunk[1]
     ab = first_layer_ab(mb * n, first.in_features, first.out_features, repeats)
     print(
