@@ -185,13 +185,12 @@ def attention_flops(rows: int, n: int, dim: int, backward: bool) -> int:
     return forward * (3 if backward else 1)
 
 
-def timed(fn, threads: int, cpu: bool = False) -> float:
-    """Seconds of one call of `fn` with `threads` torch threads (`cpu`: CPU seconds instead)."""
-    clock = time.process_time if cpu else time.perf_counter
+def timed(fn, threads: int) -> tuple[float, float]:
+    """Wall and CPU seconds of one call of `fn` with `threads` torch threads."""
     torch.set_num_threads(threads)
-    start = clock()
+    start, cpu = time.perf_counter(), time.process_time()
     fn()
-    seconds = clock() - start
+    seconds = time.perf_counter() - start, time.process_time() - cpu
     torch.set_num_threads(1)
     return seconds
 
@@ -211,18 +210,16 @@ def savings_ab(module, optimizers, batch: dict, tau: float, repeats: int) -> dic
     }
 
 
-def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> float:
-    """GFLOP/s of a `size`^3 float32 matrix product (median of `repeats`)."""
+def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> tuple[float, float]:
+    """GFLOP/s of a `size`^3 float32 matrix product per wall and per CPU second (medians)."""
     a, b = torch.randn(size, size), torch.randn(size, size)
-    torch.set_num_threads(threads)
-    a @ b  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - start)
-    torch.set_num_threads(1)
-    return 2 * size**3 / statistics.median(times) / 1e9
+    timed(lambda: a @ b, threads)  # warm-up
+    times = [timed(lambda: a @ b, threads) for _ in range(repeats)]
+    flops = 2 * size**3 / 1e9
+    return (
+        flops / statistics.median(w for w, _ in times),
+        flops / statistics.median(c for _, c in times),
+    )
 
 
 def first_layer_ab(rows: int, inputs: int, outputs: int, repeats: int) -> dict[str, float]:
@@ -248,7 +245,7 @@ def first_layer_ab(rows: int, inputs: int, outputs: int, repeats: int) -> dict[s
     out: dict[str, list[float]] = {"separate": [], "fused": []}
     for r in range(repeats + 1):
         for label, fn in (("separate", separate), ("fused", fused))[:: 1 if r % 2 else -1]:
-            seconds = timed(fn, 1)
+            seconds = timed(fn, 1)[0]
             if r:  # the first is a warm-up
                 out[label].append(seconds)
     return {label: statistics.median(v) for label, v in out.items()}
@@ -294,7 +291,7 @@ def report(name: str, repeats: int, rows: int) -> None:
     for threads in (1, 2):  # warm-up
         timed(step, threads)
         timed(target, threads)
-    secs: dict[int, dict[str, list[float]]] = {1: {"step": [], "targets": []}}
+    secs: dict[int, dict[str, list[tuple[float, float]]]] = {1: {"step": [], "targets": []}}
     secs[2] = {"step": [], "targets": []}
     for r in range(repeats):
         for threads in (1, 2) if r % 2 == 0 else (2, 1):
@@ -302,8 +299,8 @@ def report(name: str, repeats: int, rows: int) -> None:
             secs[threads]["targets"].append(timed(target, threads))
     rate = {}
     for threads in (1, 2):
-        t_step = statistics.median(secs[threads]["step"])
-        t_target = statistics.median(secs[threads]["targets"])
+        t_step = statistics.median(w for w, _ in secs[threads]["step"])
+        t_target = statistics.median(w for w, _ in secs[threads]["targets"])
         learner_s = steps * t_step + t_target
         rate[threads] = ENV_STEPS * n / learner_s
         print(
@@ -311,9 +308,19 @@ def report(name: str, repeats: int, rows: int) -> None:
             f"({step_flops / t_step / 1e9:.1f} GFLOP/s), targets pass {t_target * 1e3:,.0f} ms "
             f"({target_flops / t_target / 1e9:.1f} GFLOP/s); the Learner's compute "
             f"{learner_s:.2f} s per iteration -> at most {rate[threads]:,.0f} robot-steps/s "
-            f"(steps per round: {[round(s * 1e3) for s in secs[threads]['step']]} ms)",
+            f"(steps per round: {[round(w * 1e3) for w, _ in secs[threads]['step']]} ms)",
             flush=True,
         )
+    # Per CPU second of the one thread: what a core this process has to itself would do.
+    c_step = statistics.median(c for _, c in secs[1]["step"])
+    c_target = statistics.median(c for _, c in secs[1]["targets"])
+    per_core = ENV_STEPS * n / (steps * c_step + c_target)
+    print(
+        f"  1 thread per CPU second: gradient step {c_step * 1e3:,.0f} ms "
+        f"({step_flops / c_step / 1e9:.1f} GFLOP/s), targets pass {c_target * 1e3:,.0f} ms; "
+        f"{per_core:,.0f} robot-steps/s per core-second of the Learner, {2 * per_core:,.0f} if "
+        f"both cores did nothing else"
+    )
     print(f"  2 threads / 1 thread: {rate[2] / rate[1]:.2f}x; load {os.getloadavg()[0]:.2f}")
     ab = savings_ab(module, optimizers, batch, cfg["tau"], 2 * repeats)
     (wall_b, cpu_b), (wall_a, cpu_a) = ab["before"], ab["after"]
@@ -343,8 +350,10 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}", flush=True)
+    one, two = gemm_peak(1), gemm_peak(2)
     print(
-        f"float32 2048^3 product: {gemm_peak(1):.1f} GFLOP/s on 1 thread, {gemm_peak(2):.1f} on 2",
+        f"float32 2048^3 product: {one[0]:.1f} GFLOP/s on 1 thread ({one[1]:.1f} per CPU "
+        f"second), {two[0]:.1f} on 2",
         flush=True,
     )
     for name in args.yamls:
