@@ -111,21 +111,14 @@ def gradient_step(
 ):
     """One step of `ABMapperTorchLearner` on `batch`: losses, backward, Adam, soft update.
 
-    As the Learner runs it: both encoders at once, the critic's masks from the batch; with
-    `before`, as it ran before those two savings (each encoder on its own, masks per step).
+    As the Learner runs it: the critic's nearest-z masks from the batch (`NeighbourMasks`); with
+    `before`, as it ran before that saving (the masks in every step).
     """
     from rllib_abmapper.algorithms.abmapper.abmapper_learner import abmapper_losses, soft_update
 
     obs, actions = batch["obs"], batch["actions"]
-    if before:
-        logits = module.actor_logits(obs)
-        q = module.q_values(obs, actions)
-    else:
-        out = module.forward_train({"obs": obs})
-        logits = out["action_dist_inputs"].reshape(*actions.shape, -1)
-        q = module.q_values(
-            obs, actions, neighbours=batch["neighbours"], features=out["critic_features"]
-        )
+    logits = module.actor_logits(obs)
+    q = module.q_values(obs, actions, neighbours=None if before else batch["neighbours"])
     terms = abmapper_losses(
         logits,
         batch["old_logits"],
@@ -196,7 +189,7 @@ def timed(fn, threads: int) -> tuple[float, float]:
 
 
 def savings_ab(module, optimizers, batch: dict, tau: float, repeats: int) -> dict:
-    """Median wall and CPU seconds of a gradient step before and after the two savings."""
+    """Median wall and CPU seconds of a gradient step before and after the masks' saving."""
     out: dict[str, list[tuple[float, float]]] = {"before": [], "after": []}
     for r in range(repeats + 1):
         for label in ("before", "after") if r % 2 else ("after", "before"):
@@ -225,8 +218,9 @@ def gemm_peak(threads: int, size: int = 2048, repeats: int = 3) -> tuple[float, 
 def first_layer_ab(rows: int, inputs: int, outputs: int, repeats: int) -> dict[str, float]:
     """Seconds of the encoders' first layers, forward and weight gradient: two or one fused.
 
-    Actor and critic encoders each map the same `(rows, inputs)` window to `outputs`; fused is
-    one product with both weights stacked (`2 * outputs` wide), the same dot products.
+    Actor and critic encoders each map the same `(rows, inputs)` window to `outputs`; fused would
+    be one product with both weights stacked (`2 * outputs` wide), the same dot products (tried,
+    not adopted: docs/results.md).
     """
     x = torch.rand(rows, inputs).round()
     w = [torch.randn(outputs, inputs, requires_grad=True) for _ in range(2)]
@@ -325,10 +319,24 @@ def report(name: str, repeats: int, rows: int) -> None:
     ab = savings_ab(module, optimizers, batch, cfg["tau"], 2 * repeats)
     (wall_b, cpu_b), (wall_a, cpu_a) = ab["before"], ab["after"]
     print(
-        f"  gradient step before / after the savings (fused first layers, masks once per batch; "
-        f"medians of {2 * repeats}, 1 thread): wall {wall_b * 1e3:,.0f} / {wall_a * 1e3:,.0f} ms "
+        f"  gradient step before / after the critic's masks once per batch (medians of "
+        f"{2 * repeats}, 1 thread): wall {wall_b * 1e3:,.0f} / {wall_a * 1e3:,.0f} ms "
         f"({wall_b / wall_a:.2f}x), CPU {cpu_b * 1e3:,.0f} / {cpu_a * 1e3:,.0f} ms "
         f"({cpu_b / cpu_a:.2f}x); load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
+    with torch.no_grad():
+        mask_mb = statistics.median(
+            timed(lambda: module.neighbour_masks(batch["obs"]), 1)[1] for _ in range(repeats)
+        )
+        mask_full = statistics.median(
+            timed(lambda: module.neighbour_masks(full["obs"]), 1)[1] for _ in range(repeats)
+        )
+    print(
+        f"  the critic's masks alone (CPU): {mask_mb * 1e3:,.0f} ms per minibatch, "
+        f"{mask_full * 1e3:,.0f} ms per batch: {steps} x {mask_mb:.3f} - {mask_full:.3f} = "
+        f"{steps * mask_mb - mask_full:.2f} s saved per iteration (of "
+        f"{steps * c_step + c_target:.1f} s of the Learner's compute)",
         flush=True,
     )
     first = module.actor_encoder.trunk[1]

@@ -11,17 +11,12 @@ Three variants, all shared across agents:
   CPU a matrix product beats a small convolution: about 4x the training throughput of `light`.
 
 Convolutions run in channels-last memory layout, about 1.6x faster on CPU for these sizes.
-
-`encode_agents_pair` runs two `mlp` encoders of the same input (AB-Mapper's actor and critic
-in the Learner) with their first layers as one product: both weights stacked, one pass over the
-window instead of two (the same dot products; about 1.1x on that layer, docs/results.md).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 ENCODERS = ("light", "paper", "mlp")
 
@@ -88,11 +83,7 @@ class ObservationEncoder(nn.Module):
         """`grid` `(B*, C, V, V)`, `vector` `(B*, D)` -> `(B*, H)`."""
         if self.channels_last:
             grid = grid.contiguous(memory_format=torch.channels_last)
-        return self.head(self.trunk(grid), vector)
-
-    def head(self, trunk_out: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
-        """The layers after the trunk: `(B*, F)` trunk output, `(B*, D)` vector -> `(B*, H)`."""
-        g = self.grid_fc(trunk_out)
+        g = self.grid_fc(self.trunk(grid))
         v = self.vector_fc(vector)
         return self.out(torch.cat([g, v], dim=-1))
 
@@ -101,38 +92,3 @@ class ObservationEncoder(nn.Module):
         b, n = grid.shape[:2]
         flat = self(grid.reshape(b * n, *grid.shape[2:]), vector.reshape(b * n, -1))
         return flat.reshape(b, n, -1)
-
-
-def encode_agents_pair(
-    first: ObservationEncoder,
-    second: ObservationEncoder,
-    grid: torch.Tensor,
-    vector: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """`first.encode_agents(...)` and `second.encode_agents(...)` of the same input, `(B, N, H)`.
-
-    Two `mlp` encoders share their first product: `flat @ [W1; W2]^T` once, split by columns
-    (the same dot products, so the same values up to float rounding; gradients reach each
-    encoder's own weights). Other kinds run one after the other.
-
-    Args:
-        first: an encoder.
-        second: another encoder of the same window and vector sizes.
-        grid: `(B, N, C, V, V)` windows.
-        vector: `(B, N, D)` vectors.
-    """
-    if first.channels_last or second.channels_last:
-        return first.encode_agents(grid, vector), second.encode_agents(grid, vector)
-    b, n = grid.shape[:2]
-    flat, vec = grid.reshape(b * n, -1), vector.reshape(b * n, -1)
-    layer_a, layer_b = first.trunk[1], second.trunk[1]  # Flatten, Linear, ReLU
-    both = F.linear(
-        flat,
-        torch.cat([layer_a.weight, layer_b.weight]),
-        torch.cat([layer_a.bias, layer_b.bias]),
-    ).relu()
-    trunk_a, trunk_b = both.split([layer_a.out_features, layer_b.out_features], dim=-1)
-    return (
-        first.head(trunk_a, vec).reshape(b, n, -1),
-        second.head(trunk_b, vec).reshape(b, n, -1),
-    )

@@ -38,10 +38,7 @@ from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 from ray.rllib.utils.schedules.scheduler import Scheduler
 from torch.nn import functional as F
 
-from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import (
-    CRITIC_FEATURES,
-    ABMapperTorchRLModule,
-)
+from rllib_abmapper.algorithms.abmapper.abmapper_rl_module import ABMapperTorchRLModule
 from rllib_abmapper.algorithms.abmapper.neighbour_masks import PA_NEIGHBOURS, NeighbourMasks
 from rllib_abmapper.algorithms.team.learner_threads import resolve_learner_threads, torch_threads
 from rllib_abmapper.algorithms.team.minibatches import gathered_minibatches
@@ -212,10 +209,7 @@ class ABMapperTorchLearner(PPOTorchLearner):
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
         q = module.q_values(
-            batch[Columns.OBS],
-            actions,
-            neighbours=batch.get(PA_NEIGHBOURS),
-            features=fwd_out.get(CRITIC_FEATURES),
+            batch[Columns.OBS], actions, neighbours=batch.get(PA_NEIGHBOURS)
         ).float()
         mask = acting_mask(batch)
         terms = abmapper_losses(

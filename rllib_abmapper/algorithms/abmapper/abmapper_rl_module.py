@@ -38,21 +38,11 @@ from rllib_abmapper.models.attention_critic import (
     neighbour_mask,
 )
 from rllib_abmapper.models.bicnet import BicNet
-from rllib_abmapper.models.encoders import ObservationEncoder, encode_agents_pair
+from rllib_abmapper.models.encoders import ObservationEncoder
 from rllib_abmapper.models.move_mask import MaskMode, build_move_mask, mask_moves
 from rllib_abmapper.team_form import ALIVE, GRID, POSITIONS, VECTOR
 
-__all__ = [
-    "CRITIC_FEATURES",
-    "Q_VALUES",
-    "ABMapperModelConfig",
-    "ABMapperTorchRLModule",
-    "parse_model_config",
-]
-
-#: Key of the critic's encodings `(B, N, H)` in the Learner's forward outputs (`forward_train`
-#: encodes for actor and critic at once; the loss reuses them).
-CRITIC_FEATURES = "critic_features"
+__all__ = ["Q_VALUES", "ABMapperModelConfig", "ABMapperTorchRLModule", "parse_model_config"]
 
 
 class ABMapperModelConfig(BaseModel):
@@ -176,22 +166,14 @@ class ABMapperTorchRLModule(
         """`(grid, vector, positions, alive)` of a team observation; `alive` as bool."""
         return obs[GRID], obs[VECTOR], obs[POSITIONS], obs[ALIVE] > 0.5
 
-    def actor_logits(
-        self, obs: dict[str, torch.Tensor], features: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`).
+    def actor_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """`(B, N, A)` logits of the policy, blocked moves masked (`mask_blocked_moves`)."""
+        return mask_moves(self.move_mask, self.unmasked_logits(obs), obs[GRID])
 
-        `features`: `(B, N, H)` actor encodings of `obs` computed before (None: encoded here).
-        """
-        return mask_moves(self.move_mask, self.unmasked_logits(obs, features), obs[GRID])
-
-    def unmasked_logits(
-        self, obs: dict[str, torch.Tensor], features: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def unmasked_logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """`(B, N, A)` logits of the actor network, coupled across the live agents by BicNet."""
         grid, vector, positions, alive = self.unpack(obs)
-        if features is None:
-            features = self.actor_encoder.encode_agents(grid, vector)  # (B, N, H)
+        features = self.actor_encoder.encode_agents(grid, vector)  # (B, N, H)
         messages = self.bicnet(features, alive, positions)  # (B, N, 2 * rnn_hidden)
         return self.pi(torch.cat([features, messages], dim=-1))
 
@@ -199,23 +181,6 @@ class ABMapperTorchRLModule(
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
         logits = self.actor_logits(batch[Columns.OBS])
         return {Columns.ACTION_DIST_INPUTS: logits.reshape(logits.shape[0], -1)}
-
-    @override(TorchRLModule)
-    def _forward_train(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
-        if self.inference_only:
-            return self._forward(batch, **kwargs)
-        # The loss needs the critic's encodings of the same observations: both encoders at once
-        # (`encode_agents_pair`: one product for both first layers).
-        obs = batch[Columns.OBS]
-        grid, vector, _, _ = self.unpack(obs)
-        actor_features, critic_features = encode_agents_pair(
-            self.actor_encoder, self.critic_encoder, grid, vector
-        )
-        logits = self.actor_logits(obs, actor_features)
-        return {
-            Columns.ACTION_DIST_INPUTS: logits.reshape(logits.shape[0], -1),
-            CRITIC_FEATURES: critic_features,
-        }
 
     # -- critic ------------------------------------------------------------------------------
 
@@ -226,20 +191,16 @@ class ABMapperTorchRLModule(
         actions: torch.Tensor,
         target: bool = False,
         neighbours: torch.Tensor | None = None,
-        features: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """`(B, N, A)` Q-values of each agent's actions given the others' taken `actions`.
 
         `neighbours`: `(B, N, N)` bool, `neighbour_masks(obs)` of the same rows computed before
-        (the Learner's batch column `pa_neighbours`); None computes them here. `features`:
-        `(B, N, H)` encodings of `obs` by the (non-target) critic encoder computed before
-        (`forward_train`'s `critic_features`); None encodes here.
+        (the Learner's batch column `pa_neighbours`); None computes them here.
         """
         grid, vector, positions, alive = self.unpack(obs)
         encoder = self._target_critic_encoder if target else self.critic_encoder
         critic = self._target_critic if target else self.critic
-        if features is None or target:
-            features = encoder.encode_agents(grid, vector)
+        features = encoder.encode_agents(grid, vector)
         q, _ = critic(features, actions, positions, alive, allowed=neighbours)
         return q
 

@@ -138,35 +138,3 @@ def test_a_module_built_for_4_agents_acts_and_values_at_any_team_size(order, m):
     assert torch.isfinite(q).all() and torch.isfinite(values).all()
     torch.testing.assert_close(big_logits[:, :m], logits.reshape(2, m, A), atol=1e-6, rtol=0)
     torch.testing.assert_close(big_q[:, :m], q, atol=1e-6, rtol=0)
-
-
-@pytest.mark.parametrize("encoders", [("mlp", "mlp"), ("light", "mlp")])
-def test_the_learners_forward_gives_the_same_losses_and_gradients(encoders):
-    # forward_train encodes for actor and critic at once (mlp: one product for both first
-    # layers); the loss reuses the critic's encodings. Same values and gradients as one by one.
-    n, b = 7, 6
-    module = make_module(n, encoder=encoders[0], critic_encoder=encoders[1], z_neighbours=3)
-    obs = team_obs(n, b=b, seed=2, dead=(3,))
-    actions = torch.randint(0, A, (b, n), generator=torch.Generator().manual_seed(1))
-    weights = torch.linspace(-1, 1, A)
-    results = []
-    for fused in (False, True):
-        module.zero_grad(set_to_none=True)
-        if fused:
-            out = module.forward_train({"obs": obs})
-            logits = out["action_dist_inputs"].reshape(b, n, A)
-            q = module.q_values(obs, actions, features=out["critic_features"])
-        else:
-            logits = module.actor_logits(obs)
-            q = module.q_values(obs, actions)
-        # Masked moves are -inf logits; the loss sees them through a softmax.
-        loss = (torch.softmax(logits, -1) * weights).sum() + (q * weights).sum()
-        loss.backward()
-        grads = [p.grad.clone() for p in module.parameters() if p.grad is not None]
-        results.append((logits.detach(), q.detach(), grads))
-    (l0, q0, g0), (l1, q1, g1) = results
-    assert torch.allclose(l0, l1, rtol=1e-5, atol=1e-6) and torch.equal(l0.isinf(), l1.isinf())
-    assert torch.allclose(q0, q1, rtol=1e-5, atol=1e-6)
-    assert len(g0) == len(g1) == len(list(module.parameters()))
-    for a, c in zip(g0, g1, strict=True):
-        assert torch.allclose(a, c, rtol=1e-4, atol=1e-6), (a - c).abs().max()
