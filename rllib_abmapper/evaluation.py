@@ -7,7 +7,9 @@ LRA*'s agitation) comes from generators drawn from `s + k` alone (`episode_gener
 
 `evaluate` keeps `batch_size` worlds in flight, one episode each, and asks a `BatchPolicy` for all
 their actions with one call per step (for a learned policy: one module forward for all worlds);
-a world whose episode ends starts the next episode at once. With `workers > 1` the episodes are
+a world whose episode ends starts the next episode at once. Worlds build no observation rows
+for finished agents when the policy says it never reads them (`observes_finished = False`:
+an AB-Mapper checkpoint); the episodes are the same. With `workers > 1` the episodes are
 dealt round-robin to that many processes (Python's `multiprocessing`, spawned; not Ray), each
 with its own batch. Since nothing in an episode depends on the other episodes, every
 `batch_size` and `workers` gives the same per-episode results; `on_episode` sees each episode as
@@ -98,6 +100,15 @@ def _actions(policy: Policy, worlds: Sequence[GridWorld], states: Sequence[Any])
     return np.stack([policy.act(w) for w in worlds])
 
 
+def _observes_finished(policy: Policy) -> bool:
+    """Whether `policy` reads finished agents' observation rows (`GridWorld.observe_finished`).
+
+    A policy that does not says so with `observes_finished = False` (`CheckpointPolicy` of an
+    AB-Mapper module); the worlds then skip those rows. Any other policy gets all of them.
+    """
+    return bool(getattr(policy, "observes_finished", True))
+
+
 def _episode_state(policy: Policy, seed: int) -> Any:
     return policy.episode_state(seed) if isinstance(policy, BatchPolicy) else None
 
@@ -110,9 +121,12 @@ def run_episode(
 ) -> tuple[dict[str, float], int]:
     """Plays one episode (the same as episode `seed - s` of `evaluate(..., seed=s)`).
 
+    Sets `world.observe_finished` for the policy, as `evaluate` does.
+
     Returns:
         Its metrics and the number of active agent-steps.
     """
+    world.observe_finished = _observes_finished(policy)
     world.reset(seed=seed)
     state = [_episode_state(policy, seed)]
     if on_step is not None:
@@ -157,6 +171,8 @@ def play_episodes(
     config = make_env_config(env_config)
     pending = list(reversed(episodes))
     slots = [_Slot(GridWorld(config)) for _ in range(min(batch_size, len(pending)))]
+    for slot in slots:
+        slot.world.observe_finished = _observes_finished(policy)
 
     def start(slot: _Slot) -> bool:
         """Starts the next pending episode in `slot`; False when none is left."""

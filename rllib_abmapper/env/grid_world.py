@@ -257,6 +257,9 @@ class GridWorld:
         self._move_keys = move_keys(self._neighbours, gm)
         self._spare = gm.num_cells + self._idx  # cells no agent can target: vertex test keys
         self.episode_over = True  # no episode until reset()
+        #: Whether finished agents' observation rows are built. False (set by an evaluation
+        #: whose policy never reads them) leaves them zeros; active agents' rows are the same.
+        self.observe_finished = True
         # Fail now, not in the first reset on a remote worker, if tasks cannot be drawn.
         if self._fixed is None:
             self._sample_tasks(np.random.default_rng(0))
@@ -650,6 +653,7 @@ class GridWorld:
             time_left,
             self.waiting,
             forecast,
+            active_only=not self.observe_finished,
         )
         return self.last_observation
 

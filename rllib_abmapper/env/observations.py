@@ -152,8 +152,9 @@ class ObservationBuilder:
         time_left: np.ndarray,
         waiting: np.ndarray | None = None,
         forecast: np.ndarray | None = None,
+        active_only: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Observations of every agent.
+        """Observations of every agent (or of the active ones, `active_only`).
 
         Args:
             agent_hist: `(L + 1, N)` flat cells, row 0 now, row k k steps ago.
@@ -166,6 +167,9 @@ class ObservationBuilder:
             time_left: `(N,)` share of the step budget left.
             waiting: `(N,)` steps each agent has stood on its cell (read with `waiting_entry`).
             forecast: `(H*W,)` float32 forecast layer (read with `forecast_channel`).
+            active_only: build the rows of active agents only; finished agents' rows are
+                zeros. Every active agent's row is the same as without it (what it shows of
+                the others comes from the global layers, which are built in full).
 
         Returns:
             `(grid, vector)`: `(N, C, V, V)` and `(N, D)` float32.
@@ -175,6 +179,12 @@ class ObservationBuilder:
         ref = self.encoding == "reference"
         here = agent_hist[0]
         act_hist = agent_hist[:, active]
+        ids = np.flatnonzero(active)
+        # Rows to build: all agents, or (active_only, some finished) the active ones.
+        sel = ids if active_only and ids.size < n else None
+        if sel is not None:
+            path, progress, time_left = path[sel], progress[sel], time_left[sel]
+            waiting = None if waiting is None else waiting[sel]
         np.copyto(self._layers, self._base)
         # Channel 0: what never moves again (and, in the reference layout, every agent).
         self._flat[cell0[here[frozen_blocking]]] = 1.0
@@ -193,9 +203,14 @@ class ObservationBuilder:
         # Path cells as map rows/cols; column 0 is each agent's own cell.
         path_rows, path_cols = self._rows[path], self._cols[path]
         rows, cols = path_rows[:, 0], path_cols[:, 0]
-        grid = self._window_rows(rows, cols)  # (N, C, V, V) (`self.rows` rows), a copy
-        idx = np.arange(n)
-        self._remove_own_trail(grid, act_hist, np.flatnonzero(active), obstacle_hist, lags)
+        if sel is None:
+            grid = self._window_rows(rows, cols)  # (N, C, V, V) (`self.rows` rows), a copy
+        else:
+            grid = self._windows[rows, cols]  # (Na, C, V, V): the active agents' rows
+        idx = np.arange(rows.size)
+        # Grid rows of the active agents: their ids, or (only they are built) 0..Na-1.
+        own_rows = ids if sel is None else idx
+        self._remove_own_trail(grid, act_hist, ids, obstacle_hist, lags, own_rows)
         if ref:
             grid[idx, 0, r, r] = 0.0
 
@@ -214,7 +229,7 @@ class ObservationBuilder:
         dcol = (pcol[:, ahead] - r).astype(np.float32)
 
         padded = np.zeros((grid.shape[0], self.vector_size), dtype=np.float32)
-        vector = padded[:n]  # the agents' rows; padding rows stay 0
+        vector = padded[: rows.size]  # the agents' rows; padding rows stay 0
         if ref:
             vector[:, 0] = dcol / 20.0
             vector[:, 1] = drow / 20.0
@@ -227,7 +242,25 @@ class ObservationBuilder:
             vector[:, 4] = time_left
         if self.waiting_entry:
             vector[:, -1] = np.minimum(waiting, WAIT_SCALE) / WAIT_SCALE
-        return grid, padded
+        if sel is None:
+            return grid, padded
+        return self._scatter_rows(grid, padded, sel, n)
+
+    def _scatter_rows(
+        self, grid: np.ndarray, vector: np.ndarray, sel: np.ndarray, n: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """`(Na, C, V, V)`, `(Na, D)` rows of agents `sel` -> `(N, ...)` arrays, zeros elsewhere.
+
+        `N` is `self.rows` when set (padding rows are zeros too). The grid is laid out channels
+        last in memory, as the window gather writes it.
+        """
+        total = n if self.rows is None else self.rows
+        c, v = self.num_channels, self.size
+        full = np.zeros((total, v, v, c), dtype=np.float32).transpose(0, 3, 1, 2)
+        full[sel] = grid
+        full_vector = np.zeros((total, self.vector_size), dtype=np.float32)
+        full_vector[sel] = vector
+        return full, full_vector
 
     def _window_rows(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """`(N, C, V, V)` windows centred on `(N,)` cells, or `(self.rows, C, V, V)` padded."""
@@ -257,8 +290,11 @@ class ObservationBuilder:
         ids: np.ndarray,
         obstacle_hist: np.ndarray,
         lags: int,
+        grid_rows: np.ndarray,
     ) -> None:
         """Rewrites the agent channel on each agent's own current and past cells.
+
+        `ids` are the active agents, `grid_rows` their rows in `grid`.
 
         Those cells must show only what *other* units left there. At any one lag a cell held at
         most one agent, so a per-lag owner map tells, for each own cell, which other agent (if
@@ -287,7 +323,7 @@ class ObservationBuilder:
         drow -= drow[0] - r
         dcol = self._cols[hist]
         dcol -= dcol[0] - r
-        who = ids[None, :]
+        who = grid_rows[None, :]
         if lags - 1 > r:  # past cells are at most lags - 1 moves away: inside unless r is tiny
             inside = (np.abs(drow - r) <= r) & (np.abs(dcol - r) <= r)
             who, drow, dcol = np.broadcast_to(who, hist.shape)[inside], drow[inside], dcol[inside]

@@ -15,6 +15,11 @@ network from the worlds' arrays directly:
 * BicNet's sequences are gathered and put back as rows (`index_select`), and its two
   directions run as one recurrent net of twice the width (`_fused_directions`): one sequential
   loop over the agents instead of two;
+* only live agents' rows run (packed world by world: encoder, head and mask on `R` live rows,
+  BicNet on the `max live count` first slots): no live logit reads a finished agent's row, as
+  BicNet cuts finished agents off its sequences (bit-identical live logits tested), so the
+  worlds need not build those rows either (`GridWorld.observe_finished`); finished agents'
+  logits are zeros and their actions 0 (the world ignores them);
 * the critic never runs (it is not built for inference), nothing keeps autograd state.
 
 The policy acts from these logits and makes any decision within `DECISION_MARGIN` of another
@@ -68,6 +73,7 @@ class ActorPass:
         self._first: tuple[torch.Tensor, torch.Tensor] | None = None
         self._mask: BlockedMoveMask | None = None
         self._both: nn.Module | None = None
+        self._cell_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         if not self.lean:
             return
         encoder = module.actor_encoder
@@ -134,81 +140,111 @@ class ActorPass:
 
     def _lean(self, worlds: Sequence[GridWorld]) -> tuple[np.ndarray, np.ndarray]:
         module = self.module
-        grids = [w.last_observation[0] for w in worlds]  # (N, C, V, V) each
-        vector = np.stack([w.last_observation[1] for w in worlds]).astype(np.float32, copy=False)
         alive = np.stack([w.status == ACTIVE for w in worlds])  # (B, N) bool
-        alive_t = torch.from_numpy(alive)
-        features = self._encode(grids, torch.from_numpy(vector))  # (B, N, H)
-        messages = self._messages(features, alive_t, worlds)
-        logits = module.pi(torch.cat([features, messages], dim=-1))  # (B, N, A)
+        logits = np.zeros((*alive.shape, module.num_actions), dtype=np.float32)
+        if not alive.any():  # worlds whose episodes are over
+            return logits, alive
+        live = [np.flatnonzero(a) for a in alive]  # each world's live agents, ascending
+        # Only live agents' rows run: the encoder, the head and the mask are per agent, and
+        # BicNet cuts finished agents off its sequences, so no live logit reads a finished
+        # agent's row (tests/policies/test_actor_pass.py). Their logits are left zeros.
+        grids = [w.last_observation[0] for w in worlds]  # (N, C, V, V) each
+        vector = np.concatenate(
+            [w.last_observation[1][ids] for w, ids in zip(worlds, live, strict=True)]
+        )
+        features = self._encode(grids, live, torch.from_numpy(vector))  # (R, H), R live rows
+        messages = self._messages(features, torch.from_numpy(alive), worlds)  # (R, 2 * hidden)
+        packed = module.pi(torch.cat([features, messages], dim=-1))  # (R, A)
         if self._mask is not None:
             r = grids[0].shape[-1] // 2
-            centre = np.stack([g[:, :, r - 1 : r + 2, r - 1 : r + 2] for g in grids])
-            logits = logits.masked_fill(self._mask.blocked(torch.from_numpy(centre)), BLOCKED_LOGIT)
-        return logits.numpy(), alive
+            centre = np.concatenate(
+                [
+                    g[ids, :, r - 1 : r + 2, r - 1 : r + 2]
+                    for g, ids in zip(grids, live, strict=True)
+                ]
+            )
+            blocked = self._mask.blocked(torch.from_numpy(centre)[None])[0]  # (R, A)
+            packed = packed.masked_fill(blocked, BLOCKED_LOGIT)
+        logits[alive] = packed.numpy()  # rows in (world, agent) order, as the packing
+        return logits, alive
 
-    def _cells(self, grids: list[np.ndarray]) -> torch.Tensor:
-        """`(B * N, V * V * C)`: the windows in the worlds' memory order, one copy into a buffer.
+    def _cells(self, grids: list[np.ndarray], live: list[np.ndarray]) -> torch.Tensor:
+        """`(R, V * V * C)`: the live agents' windows in the worlds' memory order, one copy.
 
-        In bf16 the copy is the conversion (no float32 batch is made).
+        Copied into a reused buffer; in bf16 the copy is the conversion (no float32 batch).
         """
         cells = [_cells_last(g) for g in grids]  # (N, V, V, C) views
-        shape = (len(cells), *cells[0].shape)
-        out = self._buffer(shape, torch.bfloat16 if self.precision == "bf16" else torch.float32)
-        if out.dtype == torch.float32 and cells[0].dtype == np.float32:
-            np.stack(cells, out=out.numpy())  # numpy's copy: the fastest
-        else:  # the conversion in the same copy
-            for dst, src in zip(out, cells, strict=True):
-                dst.copy_(torch.from_numpy(src))
-        return out.reshape(shape[0] * shape[1], -1)
+        rows = sum(ids.size for ids in live)
+        out = self._buffer((rows, *cells[0].shape[1:]), self._cell_dtype)
+        at = 0
+        for src, ids in zip(cells, live, strict=True):
+            dst = out[at : at + ids.size]
+            if dst.dtype == torch.float32 and src.dtype == np.float32:
+                np.take(src, ids, axis=0, out=dst.numpy())  # numpy's copy: the fastest
+            else:  # the conversion in the same copy
+                dst.copy_(torch.from_numpy(src[ids]))
+            at += ids.size
+        return out.reshape(rows, -1)
 
-    def _encode(self, grids: list[np.ndarray], vector: torch.Tensor) -> torch.Tensor:
-        """`B` `(N, C, V, V)` windows, `(B, N, D)` vectors -> `(B, N, H)` float32 features."""
+    def _encode(
+        self, grids: list[np.ndarray], live: list[np.ndarray], vector: torch.Tensor
+    ) -> torch.Tensor:
+        """`B` `(N, C, V, V)` windows, `(R, D)` live vectors -> `(R, H)` float32 features."""
         encoder = self.module.actor_encoder
-        b, n = vector.shape[:2]
         if self._first is None:  # convolutions: the module's encoder, channels-last input
-            batch = torch.from_numpy(np.stack(grids))
+            batch = torch.from_numpy(
+                np.concatenate([g[ids] for g, ids in zip(grids, live, strict=True)])
+            )
             with self._autocast():
-                return encoder.encode_agents(batch, vector).float()
+                return encoder(batch, vector).float()
         weight, bias = self._first
         # The first layer holds nearly all the products (1125 x 128 per agent): in bf16 it
         # alone runs in bfloat16 (AMX), its output back in float32 for everything after it.
-        hidden = torch.relu(torch.addmm(bias, self._cells(grids), weight).float())
+        hidden = torch.relu(torch.addmm(bias, self._cells(grids, live), weight).float())
         g = encoder.grid_fc(hidden)
-        out = encoder.out(torch.cat([g, encoder.vector_fc(vector.reshape(b * n, -1))], -1))
-        return out.reshape(b, n, -1)
+        return encoder.out(torch.cat([g, encoder.vector_fc(vector)], -1))
 
     def _messages(
         self, features: torch.Tensor, alive: torch.Tensor, worlds: Sequence[GridWorld]
     ) -> torch.Tensor:
-        """BicNet's `(B, N, 2 * hidden)` messages, the module's computation with row gathers."""
+        """BicNet's `(R, 2 * hidden)` messages of the live rows, as the module computes them.
+
+        The module runs each world's `N` slots, live agents first, and zeroes the finished
+        agents' messages; here the sequences are the `L = max live count` first slots, the
+        live rows gathered by index (a row of zeros past a world's live agents: the padding
+        comes after them in both directions, so it never reaches a live agent's message).
+        """
         bicnet = self.module.bicnet
-        b, n, h = features.shape
         if bicnet.kind == "none":
-            return bicnet(features, alive, None)
+            return bicnet.rnn(features)
+        b = alive.shape[0]
+        rows, h = features.shape
         positions = None
         if bicnet.order != "index":
             positions = torch.from_numpy(np.stack([w.positions for w in worlds]))
-        perm = sequence_order(bicnet.order, positions, alive)  # (B, N) agent at each slot
-        lengths = alive.sum(dim=1, keepdim=True)
-        slots = torch.arange(n).expand(b, n)
-        rev = torch.where(slots < lengths, lengths - 1 - slots, slots)  # (B, N), an involution
-        offset = (torch.arange(b) * n).unsqueeze(1)  # row b's first row in (B * N, ...)
-        flat = features.reshape(b * n, h)
-        seq_rows = (perm + offset).reshape(-1)
-        rev_rows = (torch.gather(perm, 1, rev) + offset).reshape(-1)
-        seq = flat.index_select(0, seq_rows).reshape(b, n, h)
-        reverse = flat.index_select(0, rev_rows).reshape(b, n, h)
-        both, _ = self._both(torch.cat([seq, reverse], dim=-1))  # (B, N, 2 * hidden)
+        counts = alive.sum(dim=1, keepdim=True)  # (B, 1)
+        length = int(counts.max())
+        perm = sequence_order(bicnet.order, positions, alive)[:, :length]  # (B, L) agent per slot
+        # Packed row of each agent (world by world, ascending ids); finished agents: the zero row.
+        first = torch.cat([counts.new_zeros(1, 1), counts.cumsum(0)[:-1]])  # (B, 1)
+        row_of = torch.where(alive, torch.cumsum(alive, dim=1) - 1 + first, rows)
+        seq_rows = torch.gather(row_of, 1, perm)  # (B, L)
+        slots = torch.arange(length).expand(b, length)
+        rev = torch.where(slots < counts, counts - 1 - slots, slots)  # (B, L), an involution
+        padded = torch.cat([features, features.new_zeros(1, h)])  # (R + 1, H)
+        seq = padded.index_select(0, seq_rows.reshape(-1)).reshape(b, length, h)
+        reverse = padded.index_select(0, torch.gather(seq_rows, 1, rev).reshape(-1))
+        both, _ = self._both(torch.cat([seq, reverse.reshape(b, length, h)], dim=-1))
         hid = both.shape[-1] // 2
-        forward_out, backward_out = both[..., :hid], both[..., hid:]
-        # Agent i sits at slot inv[i]; its backward message at slot rev[inv[i]] of that pass.
-        inv = torch.argsort(perm, dim=1)
-        fwd = forward_out.reshape(b * n, hid).index_select(0, (inv + offset).reshape(-1))
-        bwd_slots = torch.gather(rev, 1, inv) + offset
-        bwd = backward_out.reshape(b * n, hid).index_select(0, bwd_slots.reshape(-1))
-        out = torch.cat([fwd, bwd], dim=-1).reshape(b, n, 2 * hid)
-        return out * alive.unsqueeze(-1)
+        # The live slots, in packed-row order: slot j of world b holds row seq_rows[b, j], its
+        # forward message at slot j, its backward one at slot rev[b, j] of the reversed pass.
+        valid = slots < counts
+        order = torch.argsort(seq_rows[valid])  # slots sorted by packed row
+        at = (torch.arange(b).unsqueeze(1) * length + slots)[valid][order]
+        back = (torch.arange(b).unsqueeze(1) * length + rev)[valid][order]
+        fwd = both[..., :hid].reshape(b * length, hid).index_select(0, at)
+        bwd = both[..., hid:].reshape(b * length, hid).index_select(0, back)
+        return torch.cat([fwd, bwd], dim=-1)
 
 
 def _fused_directions(forward: nn.Module, backward: nn.Module) -> nn.Module:

@@ -74,6 +74,16 @@ class CheckpointPolicy:
         self.expected = tuple(space.shape[1:])  # (channels, view, view) of one agent
         self.vector_size = int(self.module.observation_space[VECTOR].shape[-1])
 
+    @property
+    def observes_finished(self) -> bool:
+        """Whether the policy reads finished agents' observation rows (`evaluation`).
+
+        An AB-Mapper actor does not (no live agent's logit depends on them: BicNet cuts
+        finished agents off its sequences), so evaluation leaves them unbuilt; Mapper's
+        modules are not checked for it and get every row.
+        """
+        return not self.actor.lean
+
     def check(self, world: GridWorld) -> None:
         """Raises `ConfigError` when the world's observations do not fit the module.
 

@@ -91,7 +91,9 @@ def decide(
 
     Returns:
         `(B, N)` int64 actions, world `b`'s those of its own forward (a decision, or with PIBT
-        a preference order, within float rounding is made again from the world alone).
+        a preference order, within float rounding is made again from the world alone);
+        finished agents stay (0: the world ignores their actions, and their logits need not be
+        computed).
     """
     logits, alive = logits_of(worlds)
     actions, unsure = choose_actions(logits, uniforms, alive)
@@ -105,6 +107,7 @@ def decide(
             u = None if uniforms is None else uniforms[b : b + 1]
             actions[b] = choose_actions(one, u, alive[b : b + 1])[0][0]
             logits[b] = one[0]
+    actions[~alive] = 0
     if shield != "none" and priorities is not None:
         for b, world in enumerate(worlds):
             actions[b] = shield_team(world, actions[b], logits[b], shield, priorities[b])

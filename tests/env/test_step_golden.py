@@ -117,6 +117,39 @@ def test_episodes_match_the_recorded_digests(case):
     assert got == GOLDEN[case]
 
 
+@pytest.mark.parametrize("case", sorted(c for c in CASES if c != "crowded_3"))
+def test_skipping_finished_rows_keeps_every_episode(case):
+    # `observe_finished = False` (what evaluation sets for an AB-Mapper checkpoint) builds only
+    # active agents' rows: the same episode, the same live rows, zeros for finished agents.
+    seed = SEEDS[0]
+    full, lean = GridWorld(CASES[case]), GridWorld(CASES[case])
+    lean.observe_finished = False
+    full.reset(seed=seed)
+    lean.reset(seed=seed)
+    policy, noise = LRAStarPolicy(seed=seed), np.random.default_rng([seed, 7])
+    finished_seen = False
+    for _ in range(MAX_STEPS):
+        if full.episode_over:
+            break
+        actions = policy.act(full)
+        swap = noise.random(full.num_agents) < RANDOM_SHARE
+        actions = np.where(swap, noise.integers(0, full.num_actions, full.num_agents), actions)
+        a, b = full.step(actions), lean.step(actions)
+        np.testing.assert_array_equal(lean.cells, full.cells)
+        np.testing.assert_array_equal(lean.obstacle_cells, full.obstacle_cells)
+        np.testing.assert_array_equal(b.rewards, a.rewards)
+        assert (b.terminated, b.truncated) == (a.terminated, a.truncated)
+        live = full.active
+        finished_seen |= not live.all()
+        for got, expected in ((b.grid, a.grid), (b.vector, a.vector)):
+            assert got.shape == expected.shape and got.strides == expected.strides
+            np.testing.assert_array_equal(got[live], expected[live])
+            assert not got[~live].any()
+    assert lean.episode_over == full.episode_over
+    np.testing.assert_equal(lean.metrics(), full.metrics())
+    assert finished_seen or case == "lifelong"  # lifelong agents never finish
+
+
 if __name__ == "__main__":
     print("GOLDEN: dict[str, tuple[str, ...]] = {")
     for name in sorted(CASES):

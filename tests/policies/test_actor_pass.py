@@ -18,6 +18,7 @@ from rllib_abmapper.policies.actor_pass import ActorPass
 from rllib_abmapper.policies.checkpoint import DECISION_MARGIN, CheckpointPolicy
 from rllib_abmapper.policies.logit_actions import decide
 from rllib_abmapper.policies.lra_star import LRAStarPolicy
+from rllib_abmapper.team_form import team_observation
 
 # crowded_1_yield.yaml's actor first; then every other encoder, order, mask and BicNet kind.
 MODELS = {
@@ -60,9 +61,14 @@ def _worlds(env_config, steps):
     return worlds
 
 
-def _relative_gap(lean, reference):
+def _relative_gap(lean, reference, alive):
+    """Largest gap of the live agents' logits relative to their scale (finished agents' rows
+    are not computed by the lean pass: they change no live agent's logits, see below)."""
+    lean, reference = lean[alive], reference[alive]
     live = reference > -1e8
     np.testing.assert_array_equal(lean > -1e8, live)  # the same moves masked
+    if not live.any():  # every episode over: nothing to compare
+        return 0.0
     scale = 1.0 + np.abs(np.where(live, reference, 0.0)).max(-1, keepdims=True)
     return float((np.abs(lean - reference) / scale)[live].max())
 
@@ -79,10 +85,12 @@ def test_lean_pass_gives_the_module_logits(name):
     reference, ref_alive = actor.reference(worlds)
     np.testing.assert_array_equal(alive, ref_alive)
     assert not alive.all() and alive.any()  # BicNet's sequences of several lengths
-    assert _relative_gap(lean, reference) < DECISION_MARGIN / 10
+    assert _relative_gap(lean, reference, alive) < DECISION_MARGIN / 10
     # One world alone: the same numbers as that world in the batch, within rounding.
-    one, _ = actor(worlds[2:3])
-    assert _relative_gap(one[0], reference[2]) < DECISION_MARGIN / 10
+    b = int(np.flatnonzero(alive.any(1) & ~alive.all(1))[0])  # some agents finished
+    one, _ = actor(worlds[b : b + 1])
+    assert _relative_gap(one[0], reference[b], alive[b]) < DECISION_MARGIN / 10
+    assert not lean[~alive].any()  # finished agents' rows are not computed
 
 
 @given(st.lists(st.integers(0, 40), min_size=1, max_size=4))
@@ -91,9 +99,9 @@ def test_lean_pass_matches_for_any_mix_of_episode_stages(steps):
     env_config = {"scenario": "tiny"}
     actor = ActorPass(_module(MODELS["tuned"], env_config))
     worlds = _worlds(env_config, steps)
-    lean, _ = actor(worlds)
+    lean, alive = actor(worlds)
     reference, _ = actor.reference(worlds)
-    assert _relative_gap(lean, reference) < DECISION_MARGIN / 10
+    assert _relative_gap(lean, reference, alive) < DECISION_MARGIN / 10
 
 
 @pytest.fixture(scope="module")
@@ -166,3 +174,59 @@ def test_cli_evaluates_a_checkpoint_in_bf16(checkpoint, tmp_path, capsys):
     assert main([*argv, "--precision", "bf16", "--json", str(out)]) == 0
     assert "sampled actions, bf16)" in capsys.readouterr().out
     assert len(out.read_text().splitlines()) == 4  # header, 2 episodes, summary
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_finished_agents_rows_change_no_live_logit_of_the_module(name):
+    # Why evaluation need not build or forward finished agents' rows: the module's own
+    # forward gives every live agent bit-identical logits whatever those rows hold.
+    env_config = {"scenario": "crowded_1"}
+    if name == "index_static_forbid":
+        env_config["diagonal_corners"] = "forbid"
+    actor = ActorPass(_module(MODELS[name], env_config))
+    worlds = _worlds(env_config, [2, 3, 6, 7])
+    obs = [team_observation(w, *w.last_observation) for w in worlds]
+    batch = {k: torch.from_numpy(np.stack([o[k] for o in obs])) for k in obs[0]}
+    alive = batch["alive"].numpy() > 0.5
+    assert (~alive).any(1).all() and alive.any(1).all()  # finished and live agents everywhere
+    with torch.inference_mode():
+        expected = actor.module.actor_logits(batch).numpy()
+        rng = np.random.default_rng(0)
+        for fill in ("zeros", "noise"):
+            changed = {k: v.clone() for k, v in batch.items()}
+            for key in ("grid", "vector"):
+                dead = changed[key][torch.from_numpy(~alive)]
+                values = 0.0 if fill == "zeros" else rng.random(dead.shape, dtype=np.float32)
+                changed[key][torch.from_numpy(~alive)] = torch.as_tensor(values)
+            got = actor.module.actor_logits(changed).numpy()
+            np.testing.assert_array_equal(got[alive], expected[alive])
+            assert fill == "zeros" or not np.array_equal(got[~alive], expected[~alive])
+
+
+@pytest.mark.parametrize("flags", [{"greedy": True}, {}, {"shield": "pibt"}])
+def test_worlds_skip_finished_rows_and_play_the_same_episodes(checkpoint, flags):
+    # Evaluation of an AB-Mapper checkpoint builds no finished agent's row; the episodes are
+    # those of the module's forward on fully built observations (the loop before this change).
+    config = {"scenario": "crowded_1", "route_planning": "around_finished"}
+    lean = CheckpointPolicy(checkpoint, **flags)
+    assert lean.observes_finished is False
+    full = CheckpointPolicy(checkpoint, **flags)
+    full.actor.lean = False
+    assert full.observes_finished is True
+    expected = evaluate(config, full, episodes=4, seed=21, batch_size=1)
+    got = evaluate(config, lean, episodes=4, seed=21, batch_size=3)
+    np.testing.assert_equal(got.episodes, expected.episodes)
+    assert got.agent_steps == expected.agent_steps
+    # And act_batch's actions are the full forward's, finished agents staying.
+    worlds = _worlds(config, [3, 5, 7])
+    states = [lean.episode_state(b) for b in range(3)]
+    acted = lean.act_batch(worlds, states)
+    for world in worlds:
+        world.observe_finished = False
+        world._observe()  # the same state observed as evaluation observes it
+    skipped = lean.act_batch(worlds, [lean.episode_state(b) for b in range(3)])
+    reference = full.act_batch(worlds, [full.episode_state(b) for b in range(3)])
+    alive = np.stack([w.active for w in worlds])
+    np.testing.assert_array_equal(skipped, acted)
+    np.testing.assert_array_equal(skipped[alive], reference[alive])
+    assert not skipped[~alive].any() and (~alive).any()
