@@ -5,7 +5,9 @@
 
 `evaluate(..., batch_size=B)` with the worlds' `step` and `reset` and the policy's `act_batch`
 (its module forward, sampling and stacking) wrapped by CPU-time counters; the rest is the loop
-itself. Prints CPU microseconds per agent-step (active agents x env steps) of each part, their
+itself. Inside `act_batch` (rows starting with "-", part of it): the lean forward
+(`ActorPass.__call__`: stacking, network, mask), the re-decisions' exact one-world forwards
+(`ActorPass.reference`) and the decisions from logits (`choose_actions`). Prints CPU microseconds per agent-step (active agents x env steps) of each part, their
 share, and the episodes' mean length, for the repeat with the least CPU time. Run it with
 `PYTHONPATH=CHECKOUT` to measure another checkout of the package.
 """
@@ -27,6 +29,7 @@ from eval_checkouts import env_config_of
 
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import evaluate
+from rllib_abmapper.policies import actor_pass, logit_actions
 from rllib_abmapper.policies.checkpoint import CheckpointPolicy
 
 
@@ -47,6 +50,13 @@ def main() -> None:
     CheckpointPolicy.act_batch = cpu_timed(
         CheckpointPolicy.act_batch, "policy act_batch", spent, calls
     )
+    nested = {
+        "- lean forward": (actor_pass.ActorPass, "__call__"),
+        "- re-decisions": (actor_pass.ActorPass, "reference"),
+        "- choose_actions": (logit_actions, "choose_actions"),
+    }
+    for key, (owner, name) in nested.items():
+        setattr(owner, name, cpu_timed(getattr(owner, name), key, spent, calls))
     yamls = dict(item.split("=", 1) for item in args.env_yaml)
     import rllib_abmapper
 
@@ -72,7 +82,7 @@ def main() -> None:
             f" {steps:,} agent-steps, {steps / cpu:,.0f} per CPU s; load "
             + " ".join(f"{x:.2f}" for x in os.getloadavg())
         )
-        parts["loop (rest)"] = cpu - sum(parts.values())
+        parts["loop (rest)"] = cpu - sum(v for k, v in parts.items() if not k.startswith("-"))
         for key, value in parts.items():
             print(f"  {key:<18}{value / steps * 1e6:>8.1f} us/agent-step {value / cpu:>6.0%}")
 

@@ -1,25 +1,29 @@
 """Evaluation rate of a learned policy: the one-world loop against batched evaluation.
 
     python benchmarks/eval_throughput.py crowded_1=CKPT1 crowded_3=CKPT3 [--episodes 8]
-        [--repeats 3] [--batch-sizes 16 32] [--workers 1] [--greedy] [--precision fp32 bf16]
-        [--module-forward] [--forward-only]
+        [--repeats 3] [--batch-sizes 16 32] [--workers 1 2] [--greedy] [--precision fp32 bf16]
+        [--module-forward] [--forward-only] [--env-yaml crowded_1=YAML]
 
 Per scenario, in one process and alternating on the same episodes (seeds 0, 1, ...):
 
 * `one-world`: the loop `evaluate` ran before batching: one world, one module forward of one env
   step per step, as `CheckpointPolicy.act` made it then (`pre_batching_act`);
-* `batched B`: `evaluate(..., batch_size=B, workers=W)`, one forward per step for B worlds
-  (`policies.actor_pass`, per `--precision`);
+* `batched B`: `evaluate(..., batch_size=B)`, one forward per step for B worlds
+  (`policies.actor_pass`, per `--precision`); with `x W workers` (`--workers` above 1) the
+  same with `workers=W`, worker processes started inside the timing as `abmapper evaluate
+  --workers W` starts them (the wall rate a user sees; CPU includes the workers' own);
 * `batched B, module forward` (`--module-forward`): the same through the module's own
   `actor_logits`, as before the lean pass;
 * `env only B`: the same batched loop with uniformly random actions, the rate of stepping the
   worlds alone (what a world axis in the env core could speed up; the rest is the policy).
 
 Reports agent-steps (active agents x env steps) per wall second and per CPU second of this
-process (what the loop costs whatever else runs on the machine; not for `--workers` > 1), the
-median over `--repeats`, the ratio to the one-world loop's median, and the load average before
-and after each scenario. Any checkpoint of
-`abmapper train` for the scenario's team size works (the rate does not depend on its quality).
+process and its finished worker processes (what the loop costs whatever else runs on the
+machine), the median over `--repeats`, the ratio to the one-world loop's median, and the load
+average before and after each scenario. Any checkpoint of `abmapper train` for the scenario's
+team size works; the rate depends on how long its agents stay active (a barely trained policy
+times out, a trained one finishes early). The env config is the scenario preset, or the
+`env_config` of a tuned YAML (`--env-yaml`, e.g. the one the checkpoint was trained with).
 
 `--forward-only`: instead, the forward alone (no env step, no decisions) per world-step, in ms,
 on B worlds taken mid-episode: the module's `actor_logits` against the lean pass at each
@@ -30,13 +34,18 @@ precision, alternating, the median of `--repeats` x 10 calls, per wall and per C
 from __future__ import annotations
 
 import argparse
-import math
 import os
+import resource
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from eval_checkouts import env_config_of
 
 from rllib_abmapper.env.grid_world import GridWorld
 from rllib_abmapper.evaluation import RandomPolicy, evaluate
@@ -75,11 +84,18 @@ def one_world_rate(
 def batched_rate(
     env_config: dict, policy, episodes: int, batch: int, workers: int
 ) -> tuple[float, float]:
-    """Agent-steps per wall and per CPU second of `evaluate` (CPU: this process only)."""
-    cpu = time.process_time()
+    """Agent-steps per wall and per CPU second of `evaluate` (CPU: this process and workers)."""
+    cpu = _cpu_with_workers()
+    start = time.perf_counter()
     report = evaluate(env_config, policy, episodes, 0, batch_size=batch, workers=workers)
-    cpu_rate = report.agent_steps / (time.process_time() - cpu) if workers == 1 else math.nan
-    return report.agent_steps / report.seconds, cpu_rate
+    wall = time.perf_counter() - start  # includes the check and the workers' start-up
+    return report.agent_steps / wall, report.agent_steps / (_cpu_with_workers() - cpu)
+
+
+def _cpu_with_workers() -> float:
+    """CPU seconds of this process and of its children that have ended (evaluate's workers)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def forward_only(scenario: str, path: str, batch_sizes: list[int], repeats: int) -> None:
@@ -125,7 +141,8 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 32])
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1])
+    parser.add_argument("--env-yaml", nargs="*", default=[], metavar="SCENARIO=YAML")
     parser.add_argument("--greedy", action="store_true", help="greedy actions (default sampled)")
     parser.add_argument("--precision", nargs="+", choices=PRECISIONS, default=["fp32"])
     parser.add_argument(
@@ -134,12 +151,13 @@ def main() -> None:
     parser.add_argument("--forward-only", action="store_true", help="time the forward alone")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    yamls = dict(item.split("=", 1) for item in args.env_yaml)
     for item in args.checkpoints:
         scenario, _, path = item.partition("=")
         if args.forward_only:
             forward_only(scenario, path, args.batch_sizes, args.repeats)
             continue
-        env_config = {"scenario": scenario}
+        env_config = env_config_of(scenario, yamls.get(scenario))
         policy = CheckpointPolicy(path, greedy=args.greedy)
         policies = {
             p: CheckpointPolicy(path, greedy=args.greedy, precision=p) for p in args.precision
@@ -155,11 +173,12 @@ def main() -> None:
             rates["one-world"].append(one_world_rate(env_config, policy, episodes))
             for b in args.batch_sizes:
                 for label, batched in policies.items():
-                    name = f"batched {b} {label}"
-                    if args.workers > 1:
-                        name += f" x {args.workers} workers"
-                    rate = batched_rate(env_config, batched, args.episodes, b, args.workers)
-                    rates.setdefault(name, []).append(rate)
+                    for workers in args.workers:
+                        name = f"batched {b} {label}"
+                        if workers > 1:
+                            name += f" x {workers} workers"
+                        rate = batched_rate(env_config, batched, args.episodes, b, workers)
+                        rates.setdefault(name, []).append(rate)
                 env_rate = batched_rate(env_config, RandomPolicy(), args.episodes, b, 1)
                 rates.setdefault(f"env only {b}", []).append(env_rate)
         base = [statistics.median(r[i] for r in rates["one-world"]) for i in (0, 1)]

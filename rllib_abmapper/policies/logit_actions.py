@@ -36,25 +36,33 @@ def choose_actions(
         alive: `(B, N)` bool, agents whose actions matter.
 
     Returns:
-        `(B, N)` int64 actions, and `(B,)` bool: some live agent's decision is within
-        `DECISION_MARGIN` (scaled by the largest logit) of another action.
+        `(B, N)` int64 actions (0 for agents not alive: only live rows are computed), and
+        `(B,)` bool: some live agent's decision is within `DECISION_MARGIN` (scaled by the
+        largest logit) of another action.
     """
-    z = logits.astype(np.float64)
-    tol = DECISION_MARGIN * (1.0 + np.abs(np.where(z > -1e8, z, 0.0)).max(-1))  # (B, N)
+    b, n, a = logits.shape
+    live = alive.reshape(-1)
+    z = logits.reshape(b * n, a)[live].astype(np.float64)  # (K, A), the live rows
+    tol = DECISION_MARGIN * (1.0 + np.abs(np.where(z > -1e8, z, 0.0)).max(-1))  # (K,)
     if uniforms is None:
-        actions = z.argmax(-1)
-        top = np.take_along_axis(z, actions[..., None], -1)[..., 0]
-        np.put_along_axis(z, actions[..., None], -np.inf, -1)
+        chosen = z.argmax(-1)
+        top = np.take_along_axis(z, chosen[:, None], -1)[:, 0]
+        np.put_along_axis(z, chosen[:, None], -np.inf, -1)
         close = top - z.max(-1) < tol
     else:
+        u = uniforms.reshape(-1)[live][:, None]
         p = np.exp(z - z.max(-1, keepdims=True))
         c = np.cumsum(p, -1)
-        c /= c[..., -1:]
+        c /= c[:, -1:]
         # The first action whose cumulative probability passes u; zero-probability (masked)
         # actions never are, as their cumulative value equals the one before.
-        actions = (c <= uniforms[..., None]).sum(-1)
-        close = (np.abs(c[..., :-1] - uniforms[..., None]) < tol[..., None]).any(-1)
-    return actions.astype(np.int64), (close & alive).any(-1)
+        chosen = (c <= u).sum(-1)
+        close = (np.abs(c[:, :-1] - u) < tol[:, None]).any(-1)
+    actions = np.zeros(b * n, dtype=np.int64)
+    actions[live] = chosen
+    unsure = np.zeros(b * n, dtype=bool)
+    unsure[live] = close
+    return actions.reshape(b, n), unsure.reshape(b, n).any(-1)
 
 
 def _order_close(logits: np.ndarray, alive: np.ndarray) -> np.ndarray:
@@ -107,7 +115,6 @@ def decide(
             u = None if uniforms is None else uniforms[b : b + 1]
             actions[b] = choose_actions(one, u, alive[b : b + 1])[0][0]
             logits[b] = one[0]
-    actions[~alive] = 0
     if shield != "none" and priorities is not None:
         for b, world in enumerate(worlds):
             actions[b] = shield_team(world, actions[b], logits[b], shield, priorities[b])
