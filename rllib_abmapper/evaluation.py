@@ -8,12 +8,13 @@ LRA*'s agitation) comes from generators drawn from `s + k` alone (`episode_gener
 `evaluate` keeps `batch_size` worlds in flight, one episode each, and asks a `BatchPolicy` for all
 their actions with one call per step (for a learned policy: one module forward for all worlds);
 a world whose episode ends starts the next episode at once. Worlds build no observation rows
-for finished agents when the policy says it never reads them (`observes_finished = False`:
-an AB-Mapper checkpoint); the episodes are the same. With `workers > 1` the episodes are
-dealt round-robin to that many processes (Python's `multiprocessing`, spawned; not Ray), each
-with its own batch. Since nothing in an episode depends on the other episodes, every
-`batch_size` and `workers` gives the same per-episode results; `on_episode` sees each episode as
-it ends.
+for finished agents when the policy says it never reads them (`observes_finished = False`: an
+AB-Mapper checkpoint); the episodes are the same. With `workers > 1` the episodes are played by
+this process and `workers - 1` spawned ones (Python's `multiprocessing`; not Ray), each with its
+own batch, each taking the next episode nobody has taken when one of its worlds is free (this
+process starts at once, while the others start up). Since nothing in an episode depends on the
+other episodes, every `batch_size` and `workers` gives the same per-episode results;
+`on_episode` sees each episode as it ends.
 """
 
 from __future__ import annotations
@@ -168,16 +169,41 @@ def play_episodes(
         batch_size: worlds in flight.
         emit: called as `emit(k, metrics, agent_steps)` when episode `k` ends.
     """
-    config = make_env_config(env_config)
     pending = list(reversed(episodes))
-    slots = [_Slot(GridWorld(config)) for _ in range(min(batch_size, len(pending)))]
+    _play(
+        env_config,
+        policy,
+        lambda: pending.pop() if pending else None,
+        len(pending),
+        seed,
+        batch_size,
+        emit,
+    )
+
+
+def _play(
+    env_config: Mapping[str, Any] | EnvConfig | None,
+    policy: Policy,
+    take: Callable[[], int | None],
+    most: int,
+    seed: int,
+    batch_size: int,
+    emit: Callable[[int, dict[str, float], int], None],
+    tick: Callable[[], None] | None = None,
+) -> None:
+    """`play_episodes` with the episodes drawn from `take()` (None: no more), at most `most`.
+
+    `tick()` runs after every step (the parent of worker processes reads their results).
+    """
+    config = make_env_config(env_config)
+    slots = [_Slot(GridWorld(config)) for _ in range(min(batch_size, most))]
     for slot in slots:
         slot.world.observe_finished = _observes_finished(policy)
 
     def start(slot: _Slot) -> bool:
         """Starts the next pending episode in `slot`; False when none is left."""
-        while pending:
-            slot.episode = k = pending.pop()
+        while (k := take()) is not None:
+            slot.episode = k
             slot.world.reset(seed=seed + k)
             slot.state, slot.agent_steps = _episode_state(policy, seed + k), 0
             if not slot.world.episode_over:
@@ -199,20 +225,39 @@ def play_episodes(
                     continue
             still.append(slot)
         live = still
+        if tick is not None:
+            tick()
+
+
+def _next_episode(counter: Any, episodes: int) -> int | None:
+    """The next episode no process has taken yet (`counter` is shared by all), or None."""
+    with counter.get_lock():
+        k = counter.value
+        if k >= episodes:
+            return None
+        counter.value = k + 1
+    return k
 
 
 def _worker(
     env_config: EnvConfig,
     policy: Policy,
-    episodes: list[int],
+    counter: Any,
+    episodes: int,
     seed: int,
     batch_size: int,
     out: Any,
 ) -> None:
-    """A worker process of `evaluate`: plays its episodes, sends each result to `out`."""
+    """A worker process of `evaluate`: plays the episodes it takes, sends each result to `out`."""
     try:
-        play_episodes(
-            env_config, policy, episodes, seed, batch_size, lambda *r: out.put(("episode", *r))
+        _play(
+            env_config,
+            policy,
+            lambda: _next_episode(counter, episodes),
+            episodes,
+            seed,
+            batch_size,
+            lambda *r: out.put(("episode", *r)),
         )
         out.put(("done",))
     except ConfigError as err:
@@ -230,40 +275,67 @@ def _play_in_workers(
     workers: int,
     emit: Callable[[int, dict[str, float], int], None],
 ) -> None:
-    """`play_episodes` over `workers` spawned processes, episodes dealt round-robin."""
+    """`_play` in this process and `workers - 1` spawned ones, each taking the next episode.
+
+    This process starts playing at once (its policy is loaded) while the others start up
+    (importing torch and loading a checkpoint takes seconds); an episode goes to whichever
+    process has a world free first, so none waits for another's share.
+    """
     # Spawned, not forked: a fork of a process that has run torch or imported Ray is not safe.
     ctx = multiprocessing.get_context("spawn")
     results = ctx.Queue()
+    counter = ctx.Value("q", 0)
     procs = [
         ctx.Process(
             target=_worker,
-            args=(config, policy, list(range(w, episodes, workers)), seed, batch_size, results),
+            args=(config, policy, counter, episodes, seed, batch_size, results),
             daemon=True,
         )
-        for w in range(min(workers, episodes))
+        for _ in range(min(workers, episodes) - 1)
     ]
     for p in procs:
         p.start()
+    done = 0
+
+    def receive(block: bool) -> bool:
+        """Handles one message of a worker; False when none came."""
+        nonlocal done
+        try:
+            msg = results.get(timeout=1.0) if block else results.get_nowait()
+        except queue.Empty:
+            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(
+                    f"evaluate: a worker process died (exit code {dead[0]})"
+                ) from None
+            return False
+        if msg[0] == "episode":
+            emit(*msg[1:])
+        elif msg[0] == "done":
+            done += 1
+        elif msg[2]:
+            raise ConfigError(msg[1])
+        else:
+            raise RuntimeError(f"evaluate: a worker failed:\n{msg[1]}")
+        return True
+
+    def drain() -> None:
+        while receive(block=False):
+            pass
+
     try:
-        done = 0
+        _play(
+            config,
+            policy,
+            lambda: _next_episode(counter, episodes),
+            episodes,
+            seed,
+            batch_size,
+            emit,
+            drain,
+        )
         while done < len(procs):
-            try:
-                msg = results.get(timeout=1.0)
-            except queue.Empty:
-                dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
-                if dead:
-                    raise RuntimeError(
-                        f"evaluate: a worker process died (exit code {dead[0]})"
-                    ) from None
-                continue
-            if msg[0] == "episode":
-                emit(*msg[1:])
-            elif msg[0] == "done":
-                done += 1
-            elif msg[2]:
-                raise ConfigError(msg[1])
-            else:
-                raise RuntimeError(f"evaluate: a worker failed:\n{msg[1]}")
+            receive(block=True)
     finally:
         for p in procs:
             if p.is_alive():
@@ -288,7 +360,8 @@ def evaluate(
         episodes: number of episodes.
         seed: episode `k` uses seed `seed + k`.
         batch_size: worlds stepped side by side (per worker).
-        workers: processes to spread the episodes over; the policy is pickled to each.
+        workers: processes to spread the episodes over (this one and `workers - 1` spawned
+            ones); the policy is pickled to each.
         on_episode: called in this process as each episode ends (in the order they end).
 
     Returns:

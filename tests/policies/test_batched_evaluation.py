@@ -333,3 +333,31 @@ def test_exported_actor_acts_as_its_checkpoint_with_every_shield(crowded_1_check
     assert len(_episodes(out)) == 2
     with pytest.raises(ConfigError, match="shield: 'pibtt' is not a shield; allowed: none, yield"):
         ExportedPolicy(path, shield="pibtt")
+
+
+class _FailsInAWorker(RandomPolicy):
+    """Cannot be unpickled: a spawned worker fails before it plays anything."""
+
+    def __setstate__(self, state):
+        raise RuntimeError("the worker's robot controller went away")
+
+
+def test_this_process_plays_beside_its_workers_and_each_episode_once():
+    config = {"scenario": "tiny"}
+    one = evaluate(config, RandomPolicy(), episodes=9, seed=5, batch_size=1)
+    seen: list = []
+    spread = evaluate(
+        config,
+        RandomPolicy(),
+        episodes=9,
+        seed=5,
+        batch_size=2,
+        workers=3,
+        on_episode=lambda k, m: seen.append(k),
+    )
+    np.testing.assert_equal(spread.episodes, one.episodes)
+    assert spread.agent_steps == one.agent_steps
+    assert sorted(seen) == list(range(9))
+    # A worker that fails even after this process has played every episode is reported.
+    with pytest.raises(RuntimeError, match="a worker process died"):
+        evaluate(config, _FailsInAWorker(), episodes=4, batch_size=1, workers=2)
