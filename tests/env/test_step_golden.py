@@ -67,6 +67,13 @@ def _feed(digest: Any, *arrays: Any) -> None:
         digest.update(np.ascontiguousarray(a).tobytes())
 
 
+def _golden_actions(world: GridWorld, policy: LRAStarPolicy, noise: Any) -> np.ndarray:
+    """LRA*'s actions for the world, one in `1 / RANDOM_SHARE` replaced by a random one."""
+    actions = policy.act(world)
+    swap = noise.random(world.num_agents) < RANDOM_SHARE
+    return np.where(swap, noise.integers(0, world.num_actions, world.num_agents), actions)
+
+
 def episode_digest(config: dict[str, Any], seed: int) -> str:
     """A 16-hex-digit digest of one episode of `config` (module docstring)."""
     world = GridWorld(config)
@@ -78,10 +85,7 @@ def episode_digest(config: dict[str, Any], seed: int) -> str:
     for _ in range(MAX_STEPS):
         if world.episode_over:
             break
-        actions = policy.act(world)
-        swap = noise.random(world.num_agents) < RANDOM_SHARE
-        actions = np.where(swap, noise.integers(0, world.num_actions, world.num_agents), actions)
-        out = world.step(actions)
+        out = world.step(_golden_actions(world, policy, noise))
         _feed(digest, world.cells, world.obstacle_cells, out.grid, out.vector, out.rewards)
         _feed(digest, out.reached, out.timed_out, world.status, world.waiting)
         digest.update(f"{out.terminated}{out.truncated}".encode())
@@ -131,9 +135,7 @@ def test_skipping_finished_rows_keeps_every_episode(case):
     for _ in range(MAX_STEPS):
         if full.episode_over:
             break
-        actions = policy.act(full)
-        swap = noise.random(full.num_agents) < RANDOM_SHARE
-        actions = np.where(swap, noise.integers(0, full.num_actions, full.num_agents), actions)
+        actions = _golden_actions(full, policy, noise)
         a, b = full.step(actions), lean.step(actions)
         np.testing.assert_array_equal(lean.cells, full.cells)
         np.testing.assert_array_equal(lean.obstacle_cells, full.obstacle_cells)

@@ -46,6 +46,13 @@ def _module(model, env_config):
     return module.eval()
 
 
+def _env_config(name):
+    """crowded I, with the corner rule the model `name` was built for."""
+    if name == "index_static_forbid":
+        return {"scenario": "crowded_1", "diagonal_corners": "forbid"}
+    return {"scenario": "crowded_1"}
+
+
 def _worlds(env_config, steps):
     """Worlds after `steps[b]` LRA* steps each: trails, and agents that have finished."""
     worlds = []
@@ -75,9 +82,7 @@ def _relative_gap(lean, reference, alive):
 
 @pytest.mark.parametrize("name", list(MODELS))
 def test_lean_pass_gives_the_module_logits(name):
-    env_config = {"scenario": "crowded_1"}
-    if name == "index_static_forbid":
-        env_config["diagonal_corners"] = "forbid"
+    env_config = _env_config(name)
     actor = ActorPass(_module(MODELS[name], env_config))
     assert actor.lean
     worlds = _worlds(env_config, [0, 3, 25, 40, 60])
@@ -180,9 +185,7 @@ def test_cli_evaluates_a_checkpoint_in_bf16(checkpoint, tmp_path, capsys):
 def test_finished_agents_rows_change_no_live_logit_of_the_module(name):
     # Why evaluation need not build or forward finished agents' rows: the module's own
     # forward gives every live agent bit-identical logits whatever those rows hold.
-    env_config = {"scenario": "crowded_1"}
-    if name == "index_static_forbid":
-        env_config["diagonal_corners"] = "forbid"
+    env_config = _env_config(name)
     actor = ActorPass(_module(MODELS[name], env_config))
     worlds = _worlds(env_config, [2, 3, 6, 7])
     obs = [team_observation(w, *w.last_observation) for w in worlds]
