@@ -296,6 +296,12 @@ def _play_in_workers(
     for p in procs:
         p.start()
     done = 0
+    ended = 0  # episodes whose results are in
+
+    def count(k: int, metrics: dict[str, float], agent_steps: int) -> None:
+        nonlocal ended
+        ended += 1
+        emit(k, metrics, agent_steps)
 
     def receive(block: bool) -> bool:
         """Handles one message of a worker; False when none came."""
@@ -310,7 +316,7 @@ def _play_in_workers(
                 ) from None
             return False
         if msg[0] == "episode":
-            emit(*msg[1:])
+            count(*msg[1:])
         elif msg[0] == "done":
             done += 1
         elif msg[2]:
@@ -331,10 +337,11 @@ def _play_in_workers(
             episodes,
             seed,
             batch_size,
-            emit,
+            count,
             drain,
         )
-        while done < len(procs):
+        # Every result in: workers still starting up (none left to take) are not waited for.
+        while done < len(procs) and ended < episodes:
             receive(block=True)
     finally:
         for p in procs:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import multiprocessing
 
 import numpy as np
 import pytest
@@ -336,10 +337,28 @@ def test_exported_actor_acts_as_its_checkpoint_with_every_shield(crowded_1_check
 
 
 class _FailsInAWorker(RandomPolicy):
-    """Cannot be unpickled: a spawned worker fails before it plays anything."""
+    """Fails in a spawned worker's copy, and waits there before its first episode: so the
+    worker surely takes an episode (and fails in it) before this process has played them all."""
+
+    def __init__(self):
+        super().__init__()
+        self.worker_up = multiprocessing.get_context("spawn").Event()
+        self.home = True
 
     def __setstate__(self, state):
-        raise RuntimeError("the worker's robot controller went away")
+        self.__dict__.update(state)
+        self.home = False
+        self.worker_up.set()
+
+    def episode_state(self, seed):
+        if self.home:
+            self.worker_up.wait(timeout=300)
+        return super().episode_state(seed)
+
+    def act_batch(self, worlds, states):
+        if not self.home:
+            raise RuntimeError("the worker's robot controller went away")
+        return super().act_batch(worlds, states)
 
 
 def test_this_process_plays_beside_its_workers_and_each_episode_once():
@@ -358,6 +377,6 @@ def test_this_process_plays_beside_its_workers_and_each_episode_once():
     np.testing.assert_equal(spread.episodes, one.episodes)
     assert spread.agent_steps == one.agent_steps
     assert sorted(seen) == list(range(9))
-    # A worker that fails even after this process has played every episode is reported.
-    with pytest.raises(RuntimeError, match="a worker process died"):
+    # A worker's failure reaches the caller, with the worker's traceback.
+    with pytest.raises(RuntimeError, match=r"a worker failed:(.|\n)*went away"):
         evaluate(config, _FailsInAWorker(), episodes=4, batch_size=1, workers=2)
