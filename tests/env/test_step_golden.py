@@ -81,6 +81,13 @@ def _feed(digest: Any, *arrays: Any) -> None:
         digest.update(np.ascontiguousarray(_portable(a)).tobytes())
 
 
+def _golden_actions(world: GridWorld, policy: LRAStarPolicy, noise: Any) -> np.ndarray:
+    """LRA*'s actions for the world, one in `1 / RANDOM_SHARE` replaced by a random one."""
+    actions = policy.act(world)
+    swap = noise.random(world.num_agents) < RANDOM_SHARE
+    return np.where(swap, noise.integers(0, world.num_actions, world.num_agents), actions)
+
+
 def episode_digest(config: dict[str, Any], seed: int) -> str:
     """A 16-hex-digit digest of one episode of `config` (module docstring)."""
     world = GridWorld(config)
@@ -92,10 +99,7 @@ def episode_digest(config: dict[str, Any], seed: int) -> str:
     for _ in range(MAX_STEPS):
         if world.episode_over:
             break
-        actions = policy.act(world)
-        swap = noise.random(world.num_agents) < RANDOM_SHARE
-        actions = np.where(swap, noise.integers(0, world.num_actions, world.num_agents), actions)
-        out = world.step(actions)
+        out = world.step(_golden_actions(world, policy, noise))
         _feed(digest, world.cells, world.obstacle_cells, out.grid, out.vector, out.rewards)
         _feed(digest, out.reached, out.timed_out, world.status, world.waiting)
         digest.update(f"{out.terminated}{out.truncated}".encode())
@@ -133,6 +137,37 @@ def test_episodes_match_the_recorded_digests(case):
         f"{case}: the episodes differ from the recorded ones; if main's own code fails here on a "
         "new machine, regenerate GOLDEN from main first (module docstring)"
     )
+
+
+@pytest.mark.parametrize("case", sorted(c for c in CASES if c != "crowded_3"))
+def test_skipping_finished_rows_keeps_every_episode(case):
+    # `observe_finished = False` (what evaluation sets for an AB-Mapper checkpoint) builds only
+    # active agents' rows: the same episode, the same live rows, zeros for finished agents.
+    seed = SEEDS[0]
+    full, lean = GridWorld(CASES[case]), GridWorld(CASES[case])
+    lean.observe_finished = False
+    full.reset(seed=seed)
+    lean.reset(seed=seed)
+    policy, noise = LRAStarPolicy(seed=seed), np.random.default_rng([seed, 7])
+    finished_seen = False
+    for _ in range(MAX_STEPS):
+        if full.episode_over:
+            break
+        actions = _golden_actions(full, policy, noise)
+        a, b = full.step(actions), lean.step(actions)
+        np.testing.assert_array_equal(lean.cells, full.cells)
+        np.testing.assert_array_equal(lean.obstacle_cells, full.obstacle_cells)
+        np.testing.assert_array_equal(b.rewards, a.rewards)
+        assert (b.terminated, b.truncated) == (a.terminated, a.truncated)
+        live = full.active
+        finished_seen |= not live.all()
+        for got, expected in ((b.grid, a.grid), (b.vector, a.vector)):
+            assert got.shape == expected.shape and got.strides == expected.strides
+            np.testing.assert_array_equal(got[live], expected[live])
+            assert not got[~live].any()
+    assert lean.episode_over == full.episode_over
+    np.testing.assert_equal(lean.metrics(), full.metrics())
+    assert finished_seen or case == "lifelong"  # lifelong agents never finish
 
 
 if __name__ == "__main__":
