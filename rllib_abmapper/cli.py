@@ -744,8 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--precision",
         choices=PRECISIONS,
         help="a CHECKPOINT's actor: fp32 (default: the module's actions) or bf16 (its "
-        "encoder's first layer in bfloat16: faster on CPUs with AMX, actions not identical "
-        "to fp32's)",
+        "encoder's first layer in bfloat16: faster only on CPUs with AMX, 2x slower without "
+        "(measured on an AVX2 CPU); actions not identical to fp32's)",
     )
     ev.add_argument("--gif", help="also write a GIF of the first episode here")
     ev.add_argument("--cell-px", type=int_range(1, MAX_CELL_PX), default=8, help=CELL_PX_HELP)
