@@ -208,8 +208,13 @@ class ABMapperTorchLearner(PPOTorchLearner):
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a).float()
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
-        q = module.q_values(
-            batch[Columns.OBS], actions, neighbours=batch.get(PA_NEIGHBOURS)
+        # Only modules whose critic has nearest-z masks get the column (and take `neighbours`);
+        # the others keep the plain TeamQCriticAPI call.
+        neighbours = batch.get(PA_NEIGHBOURS)
+        q = (
+            module.q_values(batch[Columns.OBS], actions)
+            if neighbours is None
+            else module.q_values(batch[Columns.OBS], actions, neighbours=neighbours)
         ).float()
         mask = acting_mask(batch)
         terms = abmapper_losses(

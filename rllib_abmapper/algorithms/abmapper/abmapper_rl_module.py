@@ -209,10 +209,12 @@ class ABMapperTorchRLModule(
 
         A function of the observation only, so one call serves every epoch over the same rows.
         """
-        if not isinstance(self.critic, NearestAttentionCritic):
+        # Subclasses without a centralized critic (Mapper + BicNet's local values) have none.
+        critic = getattr(self, "critic", None)
+        if not isinstance(critic, NearestAttentionCritic):
             return None
         _, _, positions, alive = self.unpack(obs)
-        return neighbour_mask(positions, alive, self.critic.z)
+        return neighbour_mask(positions, alive, critic.z)
 
     @override(ValueFunctionAPI)
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
