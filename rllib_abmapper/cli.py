@@ -526,6 +526,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """
     from rllib_abmapper import comparison
 
+    held_out = comparison.HeldOut(
+        map_seeds=tuple(args.eval_map_seeds),
+        episodes=args.eval_episodes,
+        seed=args.eval_seed,
+        actions=tuple(args.eval_actions),
+    )
     if args.address and args.num_cpus is not None:
         raise ConfigError("--num-cpus starts a local Ray; it cannot be combined with --address")
     failed = comparison.compare(
@@ -535,8 +541,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         args.budget,
         args.out,
         budget_unit=args.budget_unit,
-        eval_episodes=args.eval_episodes,
-        greedy=args.greedy,
+        held_out=held_out,
+        learners=args.learners,
         tuned_dir=args.tuned_dir,
         address=args.address,
         num_cpus=args.num_cpus,
@@ -546,7 +552,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _add_compare_parser(sub: Any) -> None:
-    from rllib_abmapper.comparison import ENVS, METHODS, PAPER_ENVS
+    from rllib_abmapper.comparison import ENVS, LEARNERS, METHODS, PAPER_ENVS, HeldOut
 
     cp = sub.add_parser(
         "compare",
@@ -565,8 +571,34 @@ def _add_compare_parser(sub: Any) -> None:
     cp.add_argument("--budget", type=int, required=True, help="per run, in --budget-unit")
     cp.add_argument("--budget-unit", default="env_steps", choices=["env_steps", "episodes"])
     cp.add_argument("--out", default="compare_results", help="output and resume folder")
-    cp.add_argument("--eval-episodes", type=int, default=20, help="held-out episodes per run")
-    cp.add_argument("--greedy", action="store_true", help="evaluate greedy (default: sampled)")
+    cp.add_argument(
+        "--learners",
+        nargs="+",
+        default=["tuned"],
+        help=f"of {', '.join(LEARNERS)}: tuned keeps each YAML's loss; actor_critic (the "
+        "papers' learners) and ppo (AB-Mapper's) set it in every run (tuned)",
+    )
+    default = HeldOut()
+    cp.add_argument(
+        "--eval-map-seeds",
+        nargs="+",
+        type=int,
+        default=list(default.map_seeds),
+        help="held-out generated maps, none of them a training map "
+        f"({' '.join(map(str, default.map_seeds))})",
+    )
+    cp.add_argument(
+        "--eval-episodes", type=int, default=default.episodes, help="episodes per held-out map"
+    )
+    cp.add_argument(
+        "--eval-seed", type=int, default=default.seed, help="world seed of episode 0 of each map"
+    )
+    cp.add_argument(
+        "--eval-actions",
+        nargs="+",
+        default=list(default.actions),
+        help="greedy and/or sampled actions of the learned policies (both)",
+    )
     cp.add_argument("--tuned-dir", help="folder of <method>/<env>.yaml (the repo's tuned_examples)")
     cp.add_argument(
         "--config",

@@ -2,13 +2,16 @@
 
 `plan_sweep` checks everything before Ray starts; `run_sweep` trains the runs that have no
 result file yet as trials of one Tune experiment; each trial (`train_and_evaluate`) trains,
-saves a checkpoint and evaluates it on held-out episodes.
+saves a checkpoint and `train.json`, then plays the held-out episodes (`held_out`) and writes
+`result.json`. A trial whose `train.json` and checkpoint exist only evaluates, so a rerun with
+other held-out settings does not train again.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -18,6 +21,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from rllib_abmapper.comparison.held_out import (
+    HeldOut,
+    check_world,
+    evaluation_world,
+    play,
+    write_json_atomic,
+)
 from rllib_abmapper.env.config import ConfigError
 from rllib_abmapper.env.episode_sampling import SAMPLING_KEY
 
@@ -57,11 +67,13 @@ BUDGET_KEYS = {
 }
 
 
-#: Evaluation episode k of every run uses world seed EVAL_SEED + k (disjoint from training).
-EVAL_SEED = 1_000_000
+#: `--learners`: `tuned` keeps the tuned YAML's `loss`; the others set it (the two columns of
+#: the paper's table: each method's paper learner, and AB-Mapper's PPO on per-agent advantages).
+LEARNERS = ("tuned", "actor_critic", "ppo")
 
 
 RESULT_FILE = "result.json"
+TRAIN_FILE = "train.json"
 
 
 def default_tuned_dir() -> Path:
@@ -98,6 +110,7 @@ class RunSpec:
         param_space: the trial dict (`tuned_yaml.build_param_space`), seed and env included.
         env_config: the env config of training, reused for evaluation.
         yaml_path: the tuned YAML it came from.
+        learner: a `LEARNERS` name.
     """
 
     method: str
@@ -107,11 +120,13 @@ class RunSpec:
     param_space: dict[str, Any]
     env_config: dict[str, Any]
     yaml_path: str
+    learner: str = "tuned"
 
     @property
     def run_id(self) -> str:
-        """`method__env__seedS`, the run's folder name."""
-        return f"{self.method}__{self.env}__seed{self.seed}"
+        """`method__env__seedS` (`method-LEARNER__...` for a set learner), its folder name."""
+        method = self.method if self.learner == "tuned" else f"{self.method}-{self.learner}"
+        return f"{method}__{self.env}__seed{self.seed}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,13 +136,19 @@ class Sweep:
     runs: list[RunSpec]
     budget: int
     budget_unit: str
-    eval_episodes: int
-    greedy: bool
+    held_out: HeldOut
     out: Path
 
     def result_path(self, run: RunSpec) -> Path:
         """Where the run's `result.json` goes."""
         return self.out / "runs" / run.run_id / RESULT_FILE
+
+    def env_worlds(self) -> dict[str, dict[str, Any]]:
+        """Each env's training world (the classical rows play its held-out episodes)."""
+        worlds: dict[str, dict[str, Any]] = {}
+        for run in self.runs:
+            worlds.setdefault(run.env, run.env_config)
+        return worlds
 
 
 def plan_sweep(
@@ -138,8 +159,8 @@ def plan_sweep(
     out: str | os.PathLike[str],
     *,
     budget_unit: str = "env_steps",
-    eval_episodes: int = 20,
-    greedy: bool = False,
+    held_out: HeldOut | None = None,
+    learners: Sequence[str] | None = None,
     tuned_dir: str | os.PathLike[str] | None = None,
     num_cpus: float | None = None,
     overrides: Mapping[str, Any] | None = None,
@@ -148,10 +169,12 @@ def plan_sweep(
 
     `overrides` maps dotted config paths to values set in every run's tuned config, e.g.
     `{"model_config.mask_blocked_moves": "none"}`; they are checked like the YAML's own keys.
+    `learners` (default `tuned`) multiplies the runs: one per `LEARNERS` name given.
 
     Raises:
-        ConfigError: a bad name (the allowed ones listed), budget, seed or tuned YAML, or a run
-            that RLlib rejects or that needs more than `num_cpus`.
+        ConfigError: a bad name (the allowed ones listed), budget, seed, held-out setting or
+            tuned YAML, a world where the runs of one env would not play the same held-out
+            episodes, or a run that RLlib rejects or that needs more than `num_cpus`.
     """
     from rllib_abmapper import tuned_yaml
 
@@ -172,8 +195,13 @@ def plan_sweep(
         raise ConfigError(f"--budget-unit: {budget_unit!r}; allowed: {', '.join(BUDGET_KEYS)}")
     if isinstance(budget, bool) or not isinstance(budget, int) or budget <= 0:
         raise ConfigError(f"--budget: must be a positive integer ({budget_unit}), got {budget!r}")
-    if eval_episodes < 1:
-        raise ConfigError(f"--eval-episodes: must be >= 1, got {eval_episodes}")
+    held_out = held_out or HeldOut()
+    held_out.check()
+    learner_names = _names(learners or ["tuned"], list(LEARNERS), "--learners")
+    if learner_names != ["tuned"] and overrides and "loss" in overrides:
+        raise ConfigError(
+            "--config loss: --learners sets the loss of every run; give one of the two"
+        )
     root = Path(tuned_dir) if tuned_dir is not None else default_tuned_dir()
     runs: list[RunSpec] = []
     for method in method_names:
@@ -204,10 +232,13 @@ def plan_sweep(
                     "--config env_config.tasks: compare ranks one-shot success rates; allowed: "
                     "one_shot (evaluate lifelong checkpoints with abmapper evaluate)"
                 )
-            for seed in seed_list:
+            env_config = dict(exp.config.get("env_config") or {})
+            check_world(env_config, held_out, f"{method} on {env} ({path.name})")
+            for learner, seed in itertools.product(learner_names, seed_list):
+                loss = {} if learner == "tuned" else {"loss": learner}
                 trial = dataclasses.replace(
                     exp,
-                    config={**exp.config, "seed": seed},
+                    config={**exp.config, **loss, "seed": seed},
                     stop={BUDGET_KEYS[budget_unit]: budget},
                 )
                 tuned_yaml.check_trials(trial, num_cpus=num_cpus)
@@ -219,11 +250,29 @@ def plan_sweep(
                         seed=seed,
                         trainable=trainable,
                         param_space=space,
-                        env_config=dict(exp.config.get("env_config") or {}),
+                        env_config=env_config,
                         yaml_path=str(path),
+                        learner=learner,
                     )
                 )
-    return Sweep(runs, budget, budget_unit, eval_episodes, greedy, Path(out).expanduser().resolve())
+    _check_same_worlds(runs, held_out)
+    return Sweep(runs, budget, budget_unit, held_out, Path(out).expanduser().resolve())
+
+
+def _check_same_worlds(runs: Sequence[RunSpec], held_out: HeldOut) -> None:
+    """ConfigError when two runs of one env would play different held-out episodes."""
+    first: dict[str, RunSpec] = {}
+    for run in runs:
+        ref = first.setdefault(run.env, run)
+        a = evaluation_world(ref.env_config, held_out.map_seeds[0])
+        b = evaluation_world(run.env_config, held_out.map_seeds[0])
+        if a != b:
+            keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            raise ConfigError(
+                f"{run.yaml_path}: env_config differs from {ref.yaml_path} in {keys}, so "
+                f"{run.method} and {ref.method} would not play the same {run.env} episodes; "
+                "give every method's YAML of an env the same world (rewards may differ)"
+            )
 
 
 def with_dotted_overrides(config: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict:
@@ -256,25 +305,39 @@ def load_result(path: Path) -> dict[str, Any] | None:
 
 
 def finished_runs(sweep: Sweep) -> dict[str, dict[str, Any]]:
-    """The results of runs already done, by run id.
+    """The results of runs already done (trained and played on these held-out episodes).
+
+    A result played on other held-out episodes or action modes is not done: its trial plays
+    them again from the saved checkpoint (`train.json`) without training.
 
     Raises:
-        ConfigError: a result in `out` was made with another budget (mixing them would compare
-            methods on unequal budgets).
+        ConfigError: a result or `train.json` in `out` was made with another budget (mixing
+            them would compare methods on unequal budgets).
     """
     done = {}
     for run in sweep.runs:
+        for name in (RESULT_FILE, TRAIN_FILE):
+            found = load_result(sweep.result_path(run).with_name(name))
+            if found is None:
+                continue
+            budget = (found.get("budget"), found.get("budget_unit"))
+            if budget != (sweep.budget, sweep.budget_unit):
+                raise ConfigError(
+                    f"--out {sweep.out}: run {run.run_id} was trained with budget "
+                    f"{budget[0]} {budget[1]}, this sweep asks for {sweep.budget} "
+                    f"{sweep.budget_unit}; use another --out or the same budget"
+                )
         result = load_result(sweep.result_path(run))
-        if result is None:
-            continue
-        if (result.get("budget"), result.get("budget_unit")) != (sweep.budget, sweep.budget_unit):
-            raise ConfigError(
-                f"--out {sweep.out}: run {run.run_id} was trained with budget "
-                f"{result.get('budget')} {result.get('budget_unit')}, this sweep asks for "
-                f"{sweep.budget} {sweep.budget_unit}; use another --out or the same budget"
-            )
-        done[run.run_id] = result
+        if result is not None and _played(result, sweep.held_out):
+            done[run.run_id] = result
     return done
+
+
+def _played(result: Mapping[str, Any], held_out: HeldOut) -> bool:
+    """Whether `result` holds every action mode of `held_out` on its episodes."""
+    if result.get("held_out") != held_out.as_dict():
+        return False
+    return all(a in (result.get("eval") or {}) for a in held_out.actions)
 
 
 def _get(result: dict[str, Any], path: str, default: Any = math.nan) -> Any:
@@ -293,29 +356,11 @@ def _float(value: Any) -> float:
         return math.nan
 
 
-def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
-    """Trains one run to its budget, saves and evaluates it, writes its result file.
-
-    Args:
-        spec: `RunSpec` fields plus `budget`, `budget_unit`, `eval_episodes`, `greedy`,
-            `result_path`.
-
-    Returns:
-        The result dict written to `result_path`.
-    """
-    import torch
+def _train(spec: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """Trains one run to its budget and saves it; returns what `train.json` holds."""
     from ray import tune
     from ray.tune.registry import get_trainable_cls
 
-    import rllib_abmapper
-    from rllib_abmapper.evaluation import evaluate
-    from rllib_abmapper.policies.checkpoint import CheckpointPolicy
-
-    torch.set_num_threads(1)
-    rllib_abmapper.register()
-    result_path = Path(spec["result_path"])
-    run_dir = result_path.parent
-    run_dir.mkdir(parents=True, exist_ok=True)
     cls = get_trainable_cls(spec["trainable"])
     config = cls.get_default_config().update_from_dict(spec["param_space"])
     algo = config.build_algo()
@@ -345,16 +390,13 @@ def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
         checkpoint = algo.save_to_path(str(run_dir / "checkpoint"))
     finally:
         algo.stop()
-    start = time.perf_counter()
-    policy = CheckpointPolicy(checkpoint, greedy=spec["greedy"], seed=EVAL_SEED)
-    report = evaluate(spec["env_config"], policy, spec["eval_episodes"], EVAL_SEED)
-    summary = report.summary()
     last = curve[-1]
     agent_steps = last["env_steps"] * team_size
-    out = {
+    return {
         "run_id": spec["run_id"],
         "method": spec["method"],
-        # The learner column: `actor_critic` (each method's paper loss) or `ppo` (AB-Mapper's).
+        "learner": spec["learner"],
+        # The loss trained with: `actor_critic` (each method's paper loss) or `ppo` (AB-Mapper's).
         "loss": config.loss,
         "env": spec["env"],
         "seed": spec["seed"],
@@ -367,20 +409,56 @@ def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
         "train_s": train_s,
         "agent_steps_per_s": agent_steps / train_s if train_s > 0 else math.nan,
         "train_success_rate": last["success_rate"],
-        "eval_success_rate": summary["success_rate"]["mean"],
-        "eval_success_ci95": summary["success_rate"]["ci95"],
-        "eval_collision_rate": summary["collision_rate"]["mean"],
-        "eval_extra_time": summary["extra_time"]["mean"],
-        "eval_episodes": spec["eval_episodes"],
-        "eval_actions": "greedy" if spec["greedy"] else "sampled",
-        "eval_s": time.perf_counter() - start,
         "checkpoint": checkpoint,
         "yaml": spec["yaml_path"],
         "curve": curve,
     }
-    tmp = result_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=1, allow_nan=True))
-    os.replace(tmp, result_path)  # atomic: a result file is complete or absent
+
+
+def train_and_evaluate(spec: dict[str, Any]) -> dict[str, Any]:
+    """Trains one run to its budget (unless `train.json` says it was), then plays it held out.
+
+    Args:
+        spec: `RunSpec` fields plus `run_id`, `budget`, `budget_unit`, `held_out` (a
+            `HeldOut` as a dict, with `actions`), `result_path`.
+
+    Returns:
+        The result dict written to `result_path`: `train.json`'s fields, `held_out` and
+        `eval` (action mode -> `held_out.play`'s summary).
+    """
+    import torch
+
+    import rllib_abmapper
+    from rllib_abmapper.policies.checkpoint import CheckpointPolicy
+
+    torch.set_num_threads(1)
+    rllib_abmapper.register()
+    result_path = Path(spec["result_path"])
+    run_dir = result_path.parent
+    run_dir.mkdir(parents=True, exist_ok=True)
+    train_path = run_dir / TRAIN_FILE
+    trained = load_result(train_path)
+    if trained is None or not Path(trained.get("checkpoint", "")).is_dir():
+        trained = _train(spec, run_dir)
+        write_json_atomic(train_path, trained)  # complete or absent
+    held = dict(spec["held_out"])
+    held_out = HeldOut(
+        map_seeds=tuple(held["map_seeds"]),
+        episodes=held["episodes"],
+        seed=held["seed"],
+        actions=tuple(held["actions"]),
+    )
+    evals = {}
+    for actions in held_out.actions:
+        evals[actions] = play(
+            lambda actions=actions: CheckpointPolicy(
+                trained["checkpoint"], greedy=actions == "greedy", seed=held_out.seed
+            ),
+            spec["env_config"],
+            held_out,
+        )
+    out = {**trained, "held_out": held_out.as_dict(), "eval": evals}
+    write_json_atomic(result_path, out)
     return out
 
 
@@ -389,7 +467,7 @@ def _trial(config: dict[str, Any]) -> None:
     out = train_and_evaluate(config["run"])
     from ray import tune
 
-    tune.report({"eval_success_rate": out["eval_success_rate"]})
+    tune.report({f"eval_{a}_success_rate": e["success_rate"] for a, e in out["eval"].items()})
 
 
 def _trial_resources(config: dict[str, Any]) -> Any:
@@ -411,9 +489,13 @@ def run_sweep(sweep: Sweep, *, address: str | None = None, num_cpus: int | None 
     """
     done = finished_runs(sweep)
     todo = [r for r in sweep.runs if r.run_id not in done]
+    play_only = sum(
+        1 for r in todo if load_result(sweep.result_path(r).with_name(TRAIN_FILE)) is not None
+    )
     print(
-        f"abmapper compare: {len(sweep.runs)} runs, {len(done)} already done, {len(todo)} to "
-        f"train (budget {sweep.budget} {sweep.budget_unit} each) -> {sweep.out}",
+        f"abmapper compare: {len(sweep.runs)} runs, {len(done)} already done, "
+        f"{len(todo) - play_only} to train, {play_only} trained to play again (budget "
+        f"{sweep.budget} {sweep.budget_unit} each) -> {sweep.out}",
         flush=True,
     )
     if not todo:
@@ -431,8 +513,7 @@ def run_sweep(sweep: Sweep, *, address: str | None = None, num_cpus: int | None 
                 "run_id": r.run_id,
                 "budget": sweep.budget,
                 "budget_unit": sweep.budget_unit,
-                "eval_episodes": sweep.eval_episodes,
-                "greedy": sweep.greedy,
+                "held_out": {**sweep.held_out.as_dict(), "actions": list(sweep.held_out.actions)},
                 "result_path": str(sweep.result_path(r)),
             }
             for r in todo

@@ -9,11 +9,14 @@ import ray
 from rllib_abmapper import comparison
 from rllib_abmapper.cli import main
 
-TINY = ["--envs", "tiny", "--seeds", "0", "--eval-episodes", "3", "--num-cpus", "2"]
+TINY = ["--envs", "tiny", "--seeds", "0", "--num-cpus", "2"]
+#: Two held-out maps x 3 episodes, greedy and sampled (the defaults are 5 maps x 100).
+HELD_OUT = ["--eval-map-seeds", "100", "101", "--eval-episodes", "3"]
 
 
 def compare(out, *extra):
-    return main(["compare", "--methods", "mapper", "abmapper", "--out", str(out), *TINY, *extra])
+    argv = ["compare", "--methods", "mapper", "abmapper", "--out", str(out), *TINY]
+    return main([*argv, *(extra if "--eval-episodes" in extra else (*HELD_OUT, *extra))])
 
 
 @pytest.fixture(scope="module")
@@ -27,23 +30,60 @@ def tiny_sweep(tmp_path_factory):
 @pytest.mark.slow
 def test_tiny_comparison_writes_table_curves_and_csv(tiny_sweep):
     table = (tiny_sweep / "table.md").read_text()
-    assert "| env | Mapper | AB-Mapper |" in table
-    assert "tiny" in table and "(n=1)" in table
-    assert "Budget 1000 env steps" in table and "agent-steps/s" in table
+    for actions in ("greedy", "sampled"):
+        assert f"## Held-out success, {actions} actions" in table
+    assert table.count("| env | Mapper | AB-Mapper | LRA* | LRA* + yield |") == 2
+    assert "tiny" in table and "(n=1)" in table and "map_seed 100 101" in table
+    assert "Budget 1000 env steps" in table and "Training cost" in table
     with open(tiny_sweep / "runs.csv") as f:
         rows = list(csv.DictReader(f))
-    assert sorted(r["method"] for r in rows) == ["abmapper", "mapper"]
+    learned = [r for r in rows if r["learner"] != "classical"]
+    assert sorted((r["method"], r["actions"]) for r in learned) == [
+        ("abmapper", "greedy"),
+        ("abmapper", "sampled"),
+        ("mapper", "greedy"),
+        ("mapper", "sampled"),
+    ]
     # The learner column: Mapper's YAML trains with its paper loss, AB-Mapper's with PPO.
-    assert {r["method"]: r["loss"] for r in rows} == {"mapper": "actor_critic", "abmapper": "ppo"}
+    assert {r["method"]: r["loss"] for r in learned} == {
+        "mapper": "actor_critic",
+        "abmapper": "ppo",
+    }
     for row in rows:
+        assert 0.0 <= float(row["success"]) <= 1.0
+        assert float(row["success_ci95"]) >= 0.0
+        assert int(row["eval_episodes"]) == 6 and row["eval_maps"] == "100 101"
+        assert float(row["wall_s"]) > 0
+    for row in learned:
         assert float(row["env_steps"]) >= 1000  # trained to the budget
-        assert 0.0 <= float(row["eval_success_rate"]) <= 1.0
-        assert int(row["eval_episodes"]) == 3
+        assert float(row["episodes_trained"]) > 0
         assert float(row["agent_steps_per_s"]) > 0
+    assert sorted(r["method"] for r in rows if r["learner"] == "classical") == [
+        "lra_star",
+        "lra_star_no_yield",
+    ]
     png = (tiny_sweep / "curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
     result = json.loads((tiny_sweep / "runs" / "mapper__tiny__seed0" / "result.json").read_text())
     assert result["curve"] and result["budget"] == 1000
+    assert len(result["eval"]["greedy"]["episode_success"]) == 6
+
+
+@pytest.mark.slow
+def test_classical_rows_play_the_held_out_episodes_of_abmapper_evaluate(tiny_sweep):
+    """The LRA* row is what `abmapper evaluate --policy lra_star --set map_seed=M` prints."""
+    from rllib_abmapper.evaluation import evaluate
+    from rllib_abmapper.policies.lra_star import LRAStarPolicy
+
+    cached = json.loads((tiny_sweep / "classical" / "tiny.json").read_text())
+    row = cached["rows"]["lra_star"]
+    world = {"scenario": "tiny"}
+    again = [
+        e["success_rate"]
+        for m in (100, 101)
+        for e in evaluate({**world, "map_seed": m}, LRAStarPolicy(seed=50000), 3, 50000).episodes
+    ]
+    assert row["episode_success"] == again
 
 
 @pytest.mark.slow
@@ -51,9 +91,25 @@ def test_rerun_skips_finished_runs(tiny_sweep, capsys):
     path = tiny_sweep / "runs" / "mapper__tiny__seed0" / "result.json"
     before = path.stat().st_mtime_ns
     assert compare(tiny_sweep, "--budget", "1000") == 0
-    assert "2 already done, 0 to train" in capsys.readouterr().out
+    assert "2 already done, 0 to train, 0 trained to play again" in capsys.readouterr().out
     assert path.stat().st_mtime_ns == before
     assert not ray.is_initialized()
+
+
+@pytest.mark.slow
+def test_other_held_out_settings_play_again_without_training(tiny_sweep, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "again"
+    shutil.copytree(tiny_sweep, out)
+    train = out / "runs" / "mapper__tiny__seed0" / "train.json"
+    before = train.stat().st_mtime_ns
+    extra = ("--eval-map-seeds", "102", "--eval-episodes", "2", "--eval-actions", "greedy")
+    assert compare(out, "--budget", "1000", *extra) == 0
+    assert "0 to train, 2 trained to play again" in capsys.readouterr().out
+    assert train.stat().st_mtime_ns == before  # not trained again
+    result = json.loads(train.with_name("result.json").read_text())
+    assert result["held_out"]["map_seeds"] == [102] and list(result["eval"]) == ["greedy"]
 
 
 @pytest.mark.slow
@@ -76,6 +132,41 @@ def test_bad_names_are_rejected_before_ray_starts(tmp_path, capsys, flag, value,
     assert repr(value) in err and allowed in err
     assert not ray.is_initialized()
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--eval-actions", "best"], "--eval-actions: ['best']; allowed: one or both of greedy"),
+        (["--eval-map-seeds", "0"], "--eval-map-seeds: 0 is the map"),
+        (["--eval-map-seeds", "3", "3"], "--eval-map-seeds: give distinct integers"),
+        (["--eval-episodes", "0"], "--eval-episodes: episodes per map, >= 1"),
+        (["--learners", "sgd"], "--learners: unknown name 'sgd'; allowed: tuned, actor_critic"),
+    ],
+)
+def test_bad_held_out_settings_are_one_line_errors(tmp_path, capsys, flags, message):
+    argv = ["compare", "--budget", "10", "--out", str(tmp_path), "--envs", "tiny", *flags]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and err.count("\n") == 0
+    assert not ray.is_initialized()
+    assert not any(tmp_path.iterdir())
+
+
+def test_learners_make_the_two_columns_of_the_table(tmp_path):
+    sweep = comparison.plan_sweep(
+        ["mapper", "abmapper"], ["tiny"], [0], 10, tmp_path, learners=["actor_critic", "ppo"]
+    )
+    assert [(r.run_id, r.param_space["loss"]) for r in sweep.runs] == [
+        ("mapper-actor_critic__tiny__seed0", "actor_critic"),
+        ("mapper-ppo__tiny__seed0", "ppo"),
+        ("abmapper-actor_critic__tiny__seed0", "actor_critic"),
+        ("abmapper-ppo__tiny__seed0", "ppo"),
+    ]
+    with pytest.raises(comparison.ConfigError, match="--config loss"):
+        comparison.plan_sweep(
+            ["mapper"], ["tiny"], [0], 10, tmp_path, learners=["ppo"], overrides={"loss": "ppo"}
+        )
 
 
 def test_plan_checks_budget_and_seeds(tmp_path):
