@@ -146,6 +146,7 @@ def format_table(
                     diff, ci = paired_difference(ours, base["episode_success"] * len(runs))
                     cells.append(f"{100 * diff:+.1f} +- {100 * ci:.1f}")
                 lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
+    lines += _claims_table(sweep, results, columns)
     lines += [
         "",
         "## Training cost",
@@ -168,6 +169,73 @@ def format_table(
             cells.append(f"{np.median(rates):,.0f} /s, {np.median(secs):,.0f} s" if rates else "-")
         lines.append(f"| {ENVS[env][1]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+#: The paper's claims, each a pair of methods that differ in one part: (with, without, what).
+CLAIMS: tuple[tuple[str, str, str], ...] = (
+    ("mapper_bicnet", "mapper", "BicNet actor over independent actors (independent critics)"),
+    ("mapper_attention", "mapper", "attention critic over independent critics"),
+    ("abmapper", "mapper_attention", "BicNet actor over independent actors (attention critic)"),
+    ("abmapper", "mapper_bicnet", "attention critic over the BicNet value head"),
+)
+
+
+def _claims_table(
+    sweep: Sweep, results: dict[str, dict[str, Any]], columns: list[tuple[str, str]]
+) -> list[str]:
+    """Each `CLAIMS` pair's paired difference per env and action mode (runs paired by seed)."""
+    envs = _envs(sweep)
+    rows = []
+    for learner in dict.fromkeys(lr for _, lr in columns):
+        for with_, without, what in CLAIMS:
+            if (with_, learner) not in columns or (without, learner) not in columns:
+                continue
+            cells = []
+            for env in envs:
+                cell = []
+                for actions in sweep.held_out.actions:
+                    a_runs = {r.seed: r for r in _runs(sweep, with_, learner, env, results)}
+                    b_runs = {r.seed: r for r in _runs(sweep, without, learner, env, results)}
+                    seeds = sorted(set(a_runs) & set(b_runs))
+                    if not seeds:
+                        continue
+                    a = _pooled(
+                        [
+                            _eval(results[a_runs[s].run_id], actions)["episode_success"]
+                            for s in seeds
+                        ]
+                    )
+                    b = _pooled(
+                        [
+                            _eval(results[b_runs[s].run_id], actions)["episode_success"]
+                            for s in seeds
+                        ]
+                    )
+                    diff, ci = paired_difference(a, b)
+                    cell.append(f"{actions[0]} {100 * diff:+.1f} +- {100 * ci:.1f}")
+                cells.append(", ".join(cell) or "-")
+            label = f"{what}{'' if learner == 'tuned' else f' ({learner})'}"
+            rows.append(
+                f"| {label}: {METHODS[with_][2]} - {METHODS[without][2]} | "
+                + " | ".join(cells)
+                + " |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        "## The paper's claims",
+        "",
+        (
+            "Each row: two methods that differ in one part, the first minus the second, in "
+            "points, paired over the same held-out episodes (runs of equal seed paired, seeds "
+            "pooled; g greedy, s sampled): mean +- 95% interval."
+        ),
+        "",
+        "| claim | " + " | ".join(ENVS[e][1] for e in envs) + " |",
+        "|---|" + "---|" * len(envs),
+        *rows,
+    ]
 
 
 def _runs(

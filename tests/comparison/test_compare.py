@@ -206,3 +206,36 @@ def test_config_overrides_reach_every_run_and_typos_are_rejected(tmp_path, capsy
     assert err.startswith("abmapper: --config env_config.episode_sampling: compare evaluates")
     assert err.count("\n") == 0 and "--config env_config.num_agents=35" in err
     assert not ray.is_initialized()
+
+
+def test_report_pairs_each_claim_and_each_method_with_lra_star_over_the_same_episodes(tmp_path):
+    """The claims table differences methods run by run (same seed, same episodes)."""
+    held_out = comparison.HeldOut(map_seeds=(100,), episodes=4, actions=("greedy",))
+    sweep = comparison.plan_sweep(None, ["tiny"], [0, 1], 10, tmp_path, held_out=held_out)
+    success = {  # per method: the 4 episodes' success of seed 0 and of seed 1
+        "mapper": ([0.0, 0.0, 0.5, 0.5], [0.0, 0.5, 0.5, 0.5]),
+        "mapper_attention": ([0.5, 0.5, 0.5, 0.5], [0.5, 0.5, 0.5, 1.0]),
+        "mapper_bicnet": ([1.0, 0.5, 0.5, 0.5], [0.5, 0.5, 1.0, 1.0]),
+        "abmapper": ([1.0, 1.0, 1.0, 0.5], [1.0, 1.0, 1.0, 1.0]),
+    }
+    results = {}
+    for run in sweep.runs:
+        eps = success[run.method][run.seed]
+        results[run.run_id] = {
+            "eval": {"greedy": {"success_rate": sum(eps) / 4, "episode_success": eps}},
+            "train_s": 1.0,
+            "agent_steps_per_s": 100.0,
+        }
+    lra = [0.5, 0.5, 0.5, 0.5]
+    row = {"success_rate": 0.5, "success_ci95": 0.0, "episode_success": lra}
+    table = comparison.format_table(sweep, results, {"tiny": {"lra_star": row}})
+    # BicNet over independent actors: (1+0.5+0.5+0.5 + 0.5+0.5+1+1) - (0+0+0.5+0.5 + 0+0.5+0.5+0.5)
+    # over 8 episodes = (5.5 - 2.5) / 8 = +0.375.
+    assert (
+        "| BicNet actor over independent actors (independent critics): Mapper + BicNet - Mapper | g +37.5 +- "
+        in table
+    )
+    # AB-Mapper minus LRA* + yield: both seeds' episodes against the same LRA* episodes.
+    assert "| tiny (not in the paper) | -18.8 +- " in table  # Mapper: 2.5 / 8 - 0.5
+    assert "+43.8 +- " in table  # AB-Mapper: 7.5 / 8 - 0.5
+    assert "LRA* + yield" in table and "50.00 +- 0.00%" in table
