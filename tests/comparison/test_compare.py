@@ -44,10 +44,10 @@ def test_tiny_comparison_writes_table_curves_and_csv(tiny_sweep):
         ("mapper", "greedy"),
         ("mapper", "sampled"),
     ]
-    # The learner column: Mapper's YAML trains with its paper loss, AB-Mapper's with PPO.
-    assert {r["method"]: r["loss"] for r in learned} == {
-        "mapper": "actor_critic",
-        "abmapper": "ppo",
+    # The loss column records what each tuned YAML trains with (both PPO since the searches).
+    assert {r["method"]: (r["learner"], r["loss"]) for r in learned} == {
+        "mapper": ("tuned", "ppo"),
+        "abmapper": ("tuned", "ppo"),
     }
     for row in rows:
         assert 0.0 <= float(row["success"]) <= 1.0

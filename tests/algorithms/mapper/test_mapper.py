@@ -354,3 +354,29 @@ def test_mapper_bicnet_leaves_random_play_on_tiny_at_the_tuned_learning_rate(ray
     assert first < 0.3
     assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
     assert float(result["learners"]["team"]["entropy"]) < 2.0  # the policy left uniform
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["mapper", "mapper_attention"])
+def test_independent_actors_leave_random_play_on_tiny_from_their_tuned_yaml(ray_session, method):
+    # Issue 15: with the paper's learners (A2C at lr 3e-4, one pass) Mapper stayed at 0.16 on
+    # tiny after 16 iterations; with the equal-tuning search's winners (PPO-clip, 4 passes,
+    # minibatch 128, lr about 1e-3, rewards x 0.05), kept in debug_tiny.yaml, seed 1 went
+    # 0.15 -> 0.94 (Mapper) and 0.16 -> 0.95 (+ attention). 0.45 is 3x the random-play floor.
+    from ray.tune.registry import get_trainable_cls
+
+    from rllib_abmapper import tuned_yaml
+    from rllib_abmapper.comparison import default_tuned_dir
+
+    exp = tuned_yaml.load_experiments(default_tuned_dir() / method / "debug_tiny.yaml")[0]
+    space = tuned_yaml.build_param_space(exp)
+    config = get_trainable_cls(exp.run).get_default_config().update_from_dict(space)
+    algo = config.build_algo()
+    try:
+        first = algo.train()["env_runners"]["success_rate"]
+        for _ in range(15):
+            result = algo.train()
+    finally:
+        algo.stop()
+    assert first < 0.3
+    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
