@@ -166,6 +166,9 @@ class ABMapperTorchLearner(PPOTorchLearner):
         if self._learner_connector is not None:
             # RLlib's GAE has one value per row; ours one per agent of the row.
             self._learner_connector.remove(GeneralAdvantageEstimation)
+            # The critic's nearest-z masks, once per row for every pass over it: the targets
+            # below and each epoch's loss read them (`neighbour_masks`).
+            self._learner_connector.append(NeighbourMasks())
             self._learner_connector.append(
                 PerAgentTargets(
                     gamma=self.config.gamma,
@@ -174,8 +177,6 @@ class ABMapperTorchLearner(PPOTorchLearner):
                     imitation=self.config.imitation_coeff != 0.0,
                 )
             )
-            # The critic's nearest-z masks, once per row for all epochs (`neighbour_masks`).
-            self._learner_connector.append(NeighbourMasks())
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
@@ -208,14 +209,9 @@ class ABMapperTorchLearner(PPOTorchLearner):
         logits = fwd_out[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a).float()
         old_logits = batch[Columns.ACTION_DIST_INPUTS].reshape(-1, n, a)
         actions = batch[Columns.ACTIONS]
-        # Only modules whose critic has nearest-z masks get the column (and take `neighbours`);
-        # the others keep the plain TeamQCriticAPI call.
+        # The nearest-z masks of these rows, computed once for all epochs (None: no column).
         neighbours = batch.get(PA_NEIGHBOURS)
-        q = (
-            module.q_values(batch[Columns.OBS], actions)
-            if neighbours is None
-            else module.q_values(batch[Columns.OBS], actions, neighbours=neighbours)
-        ).float()
+        q = module.q_values(batch[Columns.OBS], actions, neighbours=neighbours).float()
         mask = acting_mask(batch)
         terms = abmapper_losses(
             logits,

@@ -26,7 +26,7 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
+from rllib_abmapper.algorithms.team.apis import PA_NEIGHBOURS, Q_VALUES, TeamQCriticAPI
 from rllib_abmapper.algorithms.team.team_categorical import (
     TeamCategoricalModule,
     team_categorical,
@@ -241,7 +241,10 @@ class ABMapperTorchRLModule(
 
     @override(TargetNetworkAPI)
     def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
-        return {Q_VALUES: self.q_values(batch[Columns.OBS], batch[Columns.ACTIONS], target=True)}
+        # The rows' nearest-z masks, where the Learner's connector computed them already.
+        neighbours = batch.get(PA_NEIGHBOURS)
+        q = self.q_values(batch[Columns.OBS], batch[Columns.ACTIONS], True, neighbours)
+        return {Q_VALUES: q}
 
     # -- RLlib plumbing ----------------------------------------------------------------------
 

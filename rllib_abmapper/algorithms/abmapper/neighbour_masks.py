@@ -17,10 +17,9 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.annotations import override
 
-__all__ = ["PA_NEIGHBOURS", "NeighbourMasks"]
+from rllib_abmapper.algorithms.team.apis import PA_NEIGHBOURS
 
-#: `(B, N, N)` bool batch column: `[b, j, i]`, agent i is among agent j's z nearest.
-PA_NEIGHBOURS = "pa_neighbours"
+__all__ = ["PA_NEIGHBOURS", "NeighbourMasks"]
 
 
 class NeighbourMasks(ConnectorV2):

@@ -245,10 +245,17 @@ class MapperBicNetTorchRLModule(ABMapperTorchRLModule):
 
     @override(ABMapperTorchRLModule)
     def q_values(
-        self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
+        self,
+        obs: dict[str, torch.Tensor],
+        actions: torch.Tensor,
+        target: bool = False,
+        neighbours: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """`(B, N, A)` Q-values from the BicNet features (the taken actions are not inputs)."""
-        del actions
+        """`(B, N, A)` Q-values from the BicNet features (the taken actions are not inputs).
+
+        No neighbour attention: `neighbours` is ignored.
+        """
+        del actions, neighbours
         head = self._target_q_head if target else self.q_head
         return head(self._trunk(obs, target))
 

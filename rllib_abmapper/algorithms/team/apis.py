@@ -12,6 +12,9 @@ import torch
 
 #: Key of the per-agent Q-values `(B, N, A)` in forward outputs.
 Q_VALUES = "q_values"
+#: `(B, N, N)` bool batch column: `[b, j, i]`, agent i is among agent j's z nearest (the
+#: `neighbours` of `TeamQCriticAPI.q_values`, written by `abmapper.neighbour_masks`).
+PA_NEIGHBOURS = "pa_neighbours"
 
 
 class TeamQCriticAPI(abc.ABC):
@@ -23,7 +26,11 @@ class TeamQCriticAPI(abc.ABC):
 
     @abc.abstractmethod
     def q_values(
-        self, obs: dict[str, torch.Tensor], actions: torch.Tensor, target: bool = False
+        self,
+        obs: dict[str, torch.Tensor],
+        actions: torch.Tensor,
+        target: bool = False,
+        neighbours: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """`Q_j(o, a)` for every action of every agent.
 
@@ -32,6 +39,10 @@ class TeamQCriticAPI(abc.ABC):
                 `positions (B, N, 2)`, `alive (B, N)`.
             actions: `(B, N)` the actions taken (the critic sees the others' actions).
             target: use the target critic.
+            neighbours: `(B, N, N)` bool, `[b, j, i]`: agent j's critic attends to agent i,
+                computed once per batch (the Learner's column `pa_neighbours`, written for
+                modules with a `neighbour_masks(obs)` method); None: the module finds them
+                itself. A critic that attends to no neighbours ignores it.
 
         Returns:
             `(B, N, A)` Q-values.

@@ -26,7 +26,7 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.annotations import override
 
-from rllib_abmapper.algorithms.team.apis import Q_VALUES, TeamQCriticAPI
+from rllib_abmapper.algorithms.team.apis import PA_NEIGHBOURS, Q_VALUES, TeamQCriticAPI
 from rllib_abmapper.team_form import AGENT_DONES, AGENT_REWARDS, EXPERT_ACTIONS
 
 __all__ = [
@@ -175,7 +175,8 @@ class PerAgentTargets(ConnectorV2):
                 # V_j under the policy that sampled the batch: its logits came with the batch,
                 # which saves an actor pass over every row.
                 obs, actions = module_batch[Columns.OBS], module_batch[Columns.ACTIONS].long()
-                q = module.q_values(obs, actions)  # (rows, N, A)
+                # (rows, N, A); the rows' nearest-z masks where a connector before wrote them.
+                q = module.q_values(obs, actions, neighbours=module_batch.get(PA_NEIGHBOURS))
                 behaviour = module_batch[Columns.ACTION_DIST_INPUTS].reshape(q.shape)
                 values = (torch.softmax(behaviour, dim=-1) * q).sum(-1).cpu().numpy()
                 if self.td_targets:

@@ -45,3 +45,33 @@ def test_an_independent_critic_gets_no_mask_column():
     module = make_module(5, critic="independent")
     batch = NeighbourMasks()(rl_module={"team": module}, batch={"team": {"obs": team_obs(5)}})
     assert PA_NEIGHBOURS not in batch["team"]
+
+
+def test_the_target_critic_reads_the_batch_masks_with_the_same_q():
+    """The targets pass (`PerAgentTargets`) runs after `NeighbourMasks` and reuses its column."""
+    n, b = 12, 24
+    module = make_module(n, z_neighbours=3)
+    module.make_target_networks()
+    obs = _crowded_obs(n, b)
+    actions = torch.randint(0, A, (b, n), generator=torch.Generator().manual_seed(7))
+    batch = NeighbourMasks()(rl_module={"team": module}, batch={"team": {"obs": obs}})["team"]
+    batch["actions"] = actions
+    with torch.no_grad():
+        with_masks = module.forward_target(batch)["q_values"]
+        without = module.forward_target({"obs": obs, "actions": actions})["q_values"]
+        online = module.q_values(obs, actions, neighbours=batch[PA_NEIGHBOURS])
+    assert torch.equal(with_masks, without)
+    assert torch.equal(online, module.q_values(obs, actions))
+
+
+def test_the_learner_writes_the_masks_before_the_per_agent_targets():
+    from rllib_abmapper.algorithms.abmapper import ABMapperConfig
+    from rllib_abmapper.algorithms.team.per_agent_targets import PerAgentTargets
+    from rllib_abmapper.multi_agent_envs import TeamMAPFEnv
+
+    env = TeamMAPFEnv({"scenario": "tiny"})
+    spaces = {"team": (env.observation_spaces["team"], env.action_spaces["team"])}
+    config = ABMapperConfig().environment(env_config={"scenario": "tiny"})
+    learner = config.build_learner(spaces=spaces)
+    names = [type(c) for c in learner._learner_connector.connectors]
+    assert names.index(NeighbourMasks) < names.index(PerAgentTargets)
