@@ -1,8 +1,6 @@
-# Expect: not measured to convergence yet (no full run on this 2-core CPU machine so far); the
-# paper's Mapper reaches 81.56% success here. `abmapper compare` trains it beside the
-# other methods under one budget (README, "Comparing methods").
-# Rewards as in tuned_examples/abmapper (x 0.1, static collision -0.5; the paper's -5 collapsed
-# AB-Mapper to 'stay' here).
+# Expect: not measured here yet; the paper's Mapper reaches 81.56% here. Learner and rewards from
+# the equal-tuning search on crowded I (tuned_examples/mapper/search_crowded_1.yaml, its winner in
+# crowded_1.yaml, what was searched there; docs/results.md); not searched on this env.
 #   abmapper train tuned_examples/mapper/non_crowded.yaml
 mapper-non-crowded:
   run: Mapper
@@ -12,20 +10,19 @@ mapper-non-crowded:
   config:
     env_config:
       scenario: non_crowded
-      rewards: {scale: 0.1, static_collision: -0.5}
+      rewards: {scale: 0.05, static_collision: -5.0}
     num_env_runners: 0
     num_envs_per_env_runner: 4
-    # Paper (Liu et al. 2020): A2C, lr 3e-4, entropy 0.01, evolution every 100 episodes.
-    lr: 3.0e-4
-    entropy_coeff: 0.01
-    evolution_interval: 100
+    # Searched: PPO-clip on per-agent advantages (AB-Mapper's loss) won over the paper's A2C.
+    loss: ppo
+    lr: 9.0e-4
+    entropy_coeff: 0.0037
+    evolution_interval: 50
     gamma: 0.99
-    lambda: 1.0
+    lambda: 0.95
     vf_loss_coeff: 0.5
-    # A2C-style: every transition is used in exactly one gradient step (one epoch, no ratio,
-    # no clipping), in minibatches of 128 rows (`minibatch_size: null`: one step per batch).
     train_batch_size_per_learner: 1024
     minibatch_size: 128
-    num_epochs: 1
+    num_epochs: 4
     # Not in the paper: moves into cells a unit holds now always fail; mask them (README).
     model_config: {encoder: mlp, mask_blocked_moves: occupied}
