@@ -192,16 +192,6 @@ COMMANDS: dict[str, Step] = {
     "python -m rllib_abmapper.rllib_cli": skip("names the module; `rllib` runs it above"),
     # AB-Mapper: train, resume, evaluate, render.
     "abmapper COMMAND --help": skip("names the help of every command (placeholder)"),
-    "for m in 100 101 102 103 104; do abmapper evaluate CHECKPOINT --scenario S --episodes 100 "
-    "--seed 50000 --set map_seed=$m --set route_planning=around_finished --yield-conflicts; done": skip(
-        "a template (S, CHECKPOINT); the quick start's final evaluation prints such lines and "
-        "the quick-start step runs them"
-    ),
-    "for m in 100 101 102 103 104; do abmapper evaluate --policy lra_star --scenario S "
-    "--episodes 100 --seed 50000 --set map_seed=$m --set route_planning=around_finished; done": skip(
-        "a template (S); the quick start's final evaluation prints such lines and the "
-        "quick-start step runs them"
-    ),
     "abmapper train tuned_examples/abmapper/debug_tiny.yaml --storage-path results": run(
         ONE_ITER, expect=(TRAIN_PROGRESS,)
     ),
@@ -218,6 +208,11 @@ COMMANDS: dict[str, Step] = {
     "--eval-episodes 5 --config loss=ppo --out compare_tiny_ppo": run(
         ("--budget 2048 --eval-episodes 5", "--budget 256 --eval-episodes 2"),
         files=("compare_tiny_ppo/runs.csv",),
+    ),
+    "abmapper compare --envs crowded_1 --seeds 0 1 2 --budget 1500 --budget-unit episodes "
+    "--out compare_crowded_1": skip(
+        "12 runs, about 70 minutes here (docs/results/compare.md); the tiny compare above runs "
+        "the same path end to end"
     ),
     # Searching hyperparameters, cluster.
     "abmapper train tuned_examples/abmapper/search_crowded_1.yaml --storage-path results": skip(
