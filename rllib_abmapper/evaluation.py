@@ -55,6 +55,19 @@ def reported_metrics(env_config: Mapping[str, Any] | EnvConfig | None) -> tuple[
 EpisodeCallback = Callable[[int, dict[str, float]], None]
 
 
+def mean_ci95(values: Sequence[float] | np.ndarray) -> tuple[float, float]:
+    """Mean and half-width of its 95% interval (normal approximation), NaN where undefined.
+
+    The one interval of every evaluation table: a success rate over episodes, or a paired
+    difference `a - b` over the same episodes.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    n = v.size
+    mean = float(v.mean()) if n else float("nan")
+    ci = float(1.96 * v.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+    return mean, ci
+
+
 @dataclass
 class EvaluationReport:
     """Per-episode metrics of an evaluation and their summary.
@@ -77,10 +90,8 @@ class EvaluationReport:
         for key in self.reported:
             values = np.array([e[key] for e in self.episodes], dtype=np.float64)
             values = values[np.isfinite(values)]
-            n = values.size
-            mean = float(values.mean()) if n else float("nan")
-            ci = float(1.96 * values.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
-            out[key] = {"mean": mean, "ci95": ci, "n": n}
+            mean, ci = mean_ci95(values)
+            out[key] = {"mean": mean, "ci95": ci, "n": values.size}
         return out
 
     def format(self) -> str:

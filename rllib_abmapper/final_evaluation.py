@@ -42,12 +42,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
 import yaml
 
 from rllib_abmapper.env.config import ConfigError, make_env_config
 from rllib_abmapper.env.episode_sampling import SAMPLING_KEY
-from rllib_abmapper.evaluation import EvaluationReport, Policy, evaluate
+from rllib_abmapper.evaluation import EvaluationReport, Policy, evaluate, mean_ci95
 from rllib_abmapper.policies.shielding import SHIELDS
 
 __all__ = [
@@ -357,11 +356,11 @@ def _rate(report: EvaluationReport) -> tuple[float, float]:
 
 def _paired(a: EvaluationReport, b: EvaluationReport) -> tuple[float, float]:
     """Mean and 95% interval, in points, of the per-episode success difference `a - b`."""
-    d = 100 * np.array(
-        [x["success_rate"] - y["success_rate"] for x, y in zip(a.episodes, b.episodes, strict=True)]
-    )
-    ci = 1.96 * d.std(ddof=1) / math.sqrt(d.size) if d.size > 1 else float("nan")
-    return float(d.mean()), float(ci)
+    d = [
+        100 * (x["success_rate"] - y["success_rate"])
+        for x, y in zip(a.episodes, b.episodes, strict=True)
+    ]
+    return mean_ci95(d)
 
 
 def format_report(

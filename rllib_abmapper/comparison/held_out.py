@@ -12,7 +12,6 @@ Per-episode success rates are kept, so any two rows can be differenced over the 
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -109,7 +108,7 @@ def play(
         `extra_time`, `success_per_map`, `episode_success` (per episode, maps in order),
         `agent_steps` and `seconds`.
     """
-    from rllib_abmapper.evaluation import evaluate
+    from rllib_abmapper.evaluation import evaluate, mean_ci95
 
     success: list[float] = []
     collisions: list[float] = []
@@ -127,11 +126,10 @@ def play(
         per_map.append(float(np.mean(rates)))
         agent_steps += report.agent_steps
         seconds += report.seconds
-    s = np.array(success, dtype=np.float64)
-    ci = 1.96 * s.std(ddof=1) / math.sqrt(s.size) if s.size > 1 else math.nan
+    rate, ci = mean_ci95(success)
     return {
-        "success_rate": float(s.mean()),
-        "success_ci95": float(ci),
+        "success_rate": rate,
+        "success_ci95": ci,
         "collision_rate": float(np.nanmean(collisions)),
         "extra_time": float(np.nanmean(extra)),
         "success_per_map": per_map,
@@ -143,11 +141,9 @@ def play(
 
 def paired_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     """Mean and 95% interval of the per-episode difference `a - b` (same episodes, in order)."""
-    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
-    if d.size == 0:
-        return math.nan, math.nan
-    ci = 1.96 * d.std(ddof=1) / math.sqrt(d.size) if d.size > 1 else math.nan
-    return float(d.mean()), float(ci)
+    from rllib_abmapper.evaluation import mean_ci95
+
+    return mean_ci95(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))
 
 
 def classical_policy(name: str, seed: int) -> Any:

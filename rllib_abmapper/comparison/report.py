@@ -38,6 +38,11 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size)
 
 
+def _table_head(first: str, labels: list[str]) -> list[str]:
+    """A Markdown table's header and rule: `| first | label ... |`."""
+    return [f"| {first} | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+
+
 def _columns(sweep: Sweep) -> list[tuple[str, str]]:
     """The (method, learner) columns of the table, in the paper's order."""
     present = {(r.method, r.learner) for r in sweep.runs}
@@ -95,8 +100,7 @@ def format_table(
             "",
             f"## Held-out success, {actions} actions",
             "",
-            "| env | " + " | ".join(labels) + " | " + " | ".join(CLASSICAL.values()) + " |",
-            "|---|" + "---|" * (len(labels) + len(CLASSICAL)),
+            *_table_head("env", [*labels, *CLASSICAL.values()]),
         ]
         for env in envs:
             cells = []
@@ -129,8 +133,7 @@ def format_table(
                     "runs pooled, each paired with the same LRA* episode)."
                 ),
                 "",
-                "| env | " + " | ".join(labels) + " |",
-                "|---|" + "---|" * len(labels),
+                *_table_head("env", labels),
             ]
             for env in envs:
                 base = classical.get(env, {}).get("lra_star")
@@ -156,8 +159,7 @@ def format_table(
             "wall seconds per run, medians over seeds."
         ),
         "",
-        "| env | " + " | ".join(labels) + " |",
-        "|---|" + "---|" * len(labels),
+        *_table_head("env", labels),
     ]
     for env in envs:
         cells = []
@@ -232,8 +234,7 @@ def _claims_table(
             "pooled; g greedy, s sampled): mean +- 95% interval."
         ),
         "",
-        "| claim | " + " | ".join(ENVS[e][1] for e in envs) + " |",
-        "|---|" + "---|" * len(envs),
+        *_table_head("claim", [ENVS[e][1] for e in envs]),
         *rows,
     ]
 

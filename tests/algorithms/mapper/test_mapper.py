@@ -328,6 +328,19 @@ def test_every_method_masks_moves_into_occupied_cells_in_acting_and_training(con
         assert torch.all(probs[:, 1:] > 0)
 
 
+def train_16_iterations_from_random_play(algo):
+    """Trains 16 iterations; asserts random play first (< 0.3) and >= 0.45 success at the end."""
+    try:
+        first = algo.train()["env_runners"]["success_rate"]
+        for _ in range(15):
+            result = algo.train()
+    finally:
+        algo.stop()
+    assert first < 0.3
+    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
+    return result
+
+
 @pytest.mark.slow
 def test_mapper_bicnet_leaves_random_play_on_tiny_at_the_tuned_learning_rate(ray_session):
     # Issue 15: at the paper's lr 4e-5 Mapper + BicNet stays at random play on tiny for 16
@@ -344,15 +357,7 @@ def test_mapper_bicnet_leaves_random_play_on_tiny_at_the_tuned_learning_rate(ray
         )
         .debugging(seed=1)
     )
-    algo = cfg.build_algo()
-    try:
-        first = algo.train()["env_runners"]["success_rate"]
-        for _ in range(15):
-            result = algo.train()
-    finally:
-        algo.stop()
-    assert first < 0.3
-    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
+    result = train_16_iterations_from_random_play(cfg.build_algo())
     assert float(result["learners"]["team"]["entropy"]) < 2.0  # the policy left uniform
 
 
@@ -371,12 +376,4 @@ def test_independent_actors_leave_random_play_on_tiny_from_their_tuned_yaml(ray_
     exp = tuned_yaml.load_experiments(default_tuned_dir() / method / "debug_tiny.yaml")[0]
     space = tuned_yaml.build_param_space(exp)
     config = get_trainable_cls(exp.run).get_default_config().update_from_dict(space)
-    algo = config.build_algo()
-    try:
-        first = algo.train()["env_runners"]["success_rate"]
-        for _ in range(15):
-            result = algo.train()
-    finally:
-        algo.stop()
-    assert first < 0.3
-    assert result["env_runners"]["success_rate"] >= 0.45, result["env_runners"]["success_rate"]
+    train_16_iterations_from_random_play(config.build_algo())
