@@ -316,18 +316,19 @@ def finished_runs(sweep: Sweep) -> dict[str, dict[str, Any]]:
     """
     done = {}
     for run in sweep.runs:
-        for name in (RESULT_FILE, TRAIN_FILE):
-            found = load_result(sweep.result_path(run).with_name(name))
-            if found is None:
-                continue
-            budget = (found.get("budget"), found.get("budget_unit"))
-            if budget != (sweep.budget, sweep.budget_unit):
+        found = {
+            name: load_result(sweep.result_path(run).with_name(name))
+            for name in (RESULT_FILE, TRAIN_FILE)
+        }
+        for data in found.values():
+            budget = (data or {}).get("budget"), (data or {}).get("budget_unit")
+            if data is not None and budget != (sweep.budget, sweep.budget_unit):
                 raise ConfigError(
                     f"--out {sweep.out}: run {run.run_id} was trained with budget "
                     f"{budget[0]} {budget[1]}, this sweep asks for {sweep.budget} "
                     f"{sweep.budget_unit}; use another --out or the same budget"
                 )
-        result = load_result(sweep.result_path(run))
+        result = found[RESULT_FILE]
         if result is not None and _played(result, sweep.held_out):
             done[run.run_id] = result
     return done
